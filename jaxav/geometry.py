@@ -84,6 +84,21 @@ def bev_boxes_overlap(box_a: jax.Array, box_b: jax.Array) -> jax.Array:
     return ~jnp.any(separated)
 
 
+def bev_box_distance(box_a: jax.Array, box_b: jax.Array) -> jax.Array:
+    """Euclidean distance ``[]`` between two rotated boxes ``[7]`` in bird's-eye view,
+    0 where they overlap (``bev_boxes_overlap``). Between disjoint convex polygons the
+    nearest points include a corner of one of them, so it is the smallest distance of
+    a corner of either box to the other box."""
+
+    def corners_to_box(corners: jax.Array, box: jax.Array) -> jax.Array:
+        local = (corners - box[:2]) @ rotation_2d(box[6])  # [4, 2] in the box frame
+        outside = jnp.maximum(jnp.abs(local) - 0.5 * box[3:5], 0.0)
+        return jnp.sqrt(jnp.min(jnp.sum(outside**2, -1)))
+
+    gap = jnp.minimum(corners_to_box(box_corners_bev(box_a), box_b), corners_to_box(box_corners_bev(box_b), box_a))
+    return jnp.where(bev_boxes_overlap(box_a, box_b), 0.0, gap)
+
+
 _MAX_VERTICES = 8  # a quadrilateral clipped by four half-planes has at most 8 vertices
 
 

@@ -129,3 +129,12 @@ def test_bev_boxes_overlap_against_shapely():
     oracle = np.array([_polygon(x).intersects(_polygon(y)) for x, y in zip(a, b)])
     assert 0.2 < oracle.mean() < 0.9
     np.testing.assert_array_equal(got, oracle)
+
+
+def test_bev_box_distance_against_shapely():
+    rng = np.random.default_rng(6)
+    a, b = _random_boxes(rng, 300), _random_boxes(rng, 300)
+    got = np.asarray(jax.vmap(G.bev_box_distance)(jnp.asarray(a), jnp.asarray(b)))
+    oracle = np.array([_polygon(x).distance(_polygon(y)) for x, y in zip(a, b)])
+    assert 0.2 < np.mean(oracle > 0) < 0.9
+    np.testing.assert_allclose(got, oracle, atol=1e-4)
