@@ -10,13 +10,16 @@ checks one on the host. Figures: ``jaxav.planning.plot`` (imports matplotlib).
 
 from jaxav.planning import risk
 from jaxav.planning.config import PlannerConfig
-from jaxav.planning.problem import ProblemError, belief_from_boxes, problem_from_scenario, validate_problem
+from jaxav.planning.problem import (
+    ProblemError, belief_from_boxes, pack_nearest, problem_from_scenario, validate_problem,
+)
 from jaxav.planning.pu_rrt import make_batch_planner, make_planner, make_replanner
 from jaxav.planning.tree import Tree
 from jaxav.planning.types import ObstacleBelief, Path, PlanResult, PlanStats, Problem
 
 __all__ = [
     "ObstacleBelief", "Path", "PlanResult", "PlanStats", "PlannerConfig", "Problem", "ProblemError", "Tree",
-    "belief_from_boxes", "make_batch_planner", "make_planner", "make_replanner", "problem_from_scenario", "risk",
+    "belief_from_boxes", "make_batch_planner", "make_planner", "make_replanner", "pack_nearest", "problem_from_scenario",
+    "risk",
     "validate_problem",
 ]

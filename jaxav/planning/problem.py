@@ -9,6 +9,7 @@ returns ``PlanResult.INVALID_INPUT``).
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -21,42 +22,50 @@ class ProblemError(ValueError):
     """A planning problem the planner cannot accept."""
 
 
+def pack_nearest(belief: ObstacleBelief, capacity: int, nearest_to: jnp.ndarray | None = None) -> ObstacleBelief:
+    """The valid obstacles of ``belief [V]`` packed first into ``capacity`` slots,
+    nearest to the point ``nearest_to [2]`` first when given, else in slot order;
+    beyond ``capacity`` valid obstacles the farthest (or later) ones are dropped.
+    Padding slots are zeros and not valid."""
+    v = belief.valid.shape[0]
+    distance = 0.0 if nearest_to is None else jnp.linalg.norm(belief.centre - nearest_to, axis=-1)
+    order = jnp.argsort(jnp.where(belief.valid, distance, jnp.inf), stable=True)[:capacity]
+    pad = max(capacity - v, 0)
+
+    def pack(x):  # [V, ...] -> [capacity, ...]
+        x = x[order]
+        return jnp.concatenate([x, jnp.zeros((pad,) + x.shape[1:], x.dtype)]) if pad else x
+
+    return jax.tree.map(pack, belief)
+
+
 def belief_from_boxes(
     boxes: jnp.ndarray, speed: jnp.ndarray, valid: jnp.ndarray, capacity: int,
     position_std: jnp.ndarray | float = 0.3, extent_std: jnp.ndarray | float = 0.1,
     nearest_to: jnp.ndarray | None = None,
 ) -> ObstacleBelief:
     """Obstacle beliefs centred on the boxes ``[V, 7]`` moving at ``speed [V]`` along
-    their heading, the valid ones (``valid [V]``) packed first into ``capacity`` slots,
-    nearest to the point ``nearest_to [2]`` first when given (beyond ``capacity`` valid
-    boxes, the farthest, or else the later, ones are dropped), with isotropic
+    their heading, packed into ``capacity`` slots by ``pack_nearest``, with isotropic
     position standard deviation ``position_std`` and boundary standard deviation
     ``extent_std`` (scalars or ``[V]``), existence 1, entropy and MI 0."""
     v = boxes.shape[0]
-    distance = 0.0 if nearest_to is None else jnp.linalg.norm(boxes[:, :2] - nearest_to, axis=-1)
-    order = jnp.argsort(jnp.where(valid, distance, jnp.inf), stable=True)[:capacity]
-    pad = max(capacity - v, 0)
-
-    def pack(x):  # [V, ...] -> [capacity, ...], valid rows first, zero padding
-        x = jnp.asarray(x, jnp.float32)[order]
-        return jnp.concatenate([x, jnp.zeros((pad,) + x.shape[1:], x.dtype)]) if pad else x
-
-    b = pack(boxes)
-    yaw = b[:, 6]
-    pos_std = pack(jnp.broadcast_to(position_std, (v,)))
-    ext_std = pack(jnp.broadcast_to(extent_std, (v,)))
-    return ObstacleBelief(
-        centre=b[:, :2],
-        half_extent=0.5 * b[:, 3:5],
+    boxes = jnp.asarray(boxes, jnp.float32)
+    yaw = boxes[:, 6]
+    pos_std = jnp.broadcast_to(jnp.asarray(position_std, jnp.float32), (v,))
+    ext_std = jnp.broadcast_to(jnp.asarray(extent_std, jnp.float32), (v,))
+    belief = ObstacleBelief(
+        centre=boxes[:, :2],
+        half_extent=0.5 * boxes[:, 3:5],
         yaw=yaw,
-        velocity=pack(speed)[:, None] * jnp.stack([jnp.cos(yaw), jnp.sin(yaw)], -1),
+        velocity=jnp.asarray(speed, jnp.float32)[:, None] * jnp.stack([jnp.cos(yaw), jnp.sin(yaw)], -1),
         position_cov=pos_std[:, None, None] ** 2 * jnp.eye(2),
         extent_std=jnp.stack([ext_std, ext_std], -1),
-        existence=jnp.ones(capacity),
-        entropy=jnp.zeros(capacity),
-        mutual_info=jnp.zeros(capacity),
-        valid=jnp.concatenate([valid[order], jnp.zeros(pad, bool)]) if pad else valid[order],
+        existence=jnp.ones(v),
+        entropy=jnp.zeros(v),
+        mutual_info=jnp.zeros(v),
+        valid=jnp.asarray(valid, bool),
     )
+    return pack_nearest(belief, capacity, nearest_to)
 
 
 def problem_from_scenario(
