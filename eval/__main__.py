@@ -21,6 +21,11 @@ from jaxav.sim.scenario import sample
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if argv[:1] == ["detector"]:  # python -m eval detector ...: the detection evaluation
+        from eval import detector
+
+        return detector.main(argv[1:])
     parser = argparse.ArgumentParser(prog="python -m eval", description=__doc__.splitlines()[0])
     parser.add_argument("--config", default="configs/sim/default.py", help="scenario configuration file")
     parser.add_argument("--set", action="append", default=[], metavar="NAME=VALUE", help="override a config field")

@@ -406,6 +406,14 @@ def _concat(arrays: list[np.ndarray], width: int | None = None) -> np.ndarray:
     return np.concatenate(arrays) if arrays else np.zeros((0,) if width is None else (0, width))
 
 
+def true_positive_mask(frame: FrameMatches, setting: tuple[str, float] = UNCERTAINTY_SETTING) -> np.ndarray:
+    """The true positives ``[D]`` (bool) of ``uncertainty_metrics``: the detections
+    matched under ``setting`` (one of ``MATCH_SETTINGS``) to a ground truth counted at
+    the hard level."""
+    difficulty = _matched_difficulty(frame, MATCH_SETTINGS.index(setting))
+    return (difficulty != FrameMatches.NO_MATCH) & (difficulty <= FrameGroundTruth.HARD)
+
+
 def uncertainty_metrics(
     matches: Sequence[FrameMatches],
     setting: tuple[str, float] = UNCERTAINTY_SETTING,
@@ -435,9 +443,8 @@ def uncertainty_metrics(
     pred, gt, occ, variance = [], [], [], {k: [] for k in kinds}
     status, mutual_info, entropy, score = [], [], [], []
     for f in matches:
-        difficulty = _matched_difficulty(f, s)
-        tp = (difficulty != FrameMatches.NO_MATCH) & (difficulty <= FrameGroundTruth.HARD)
-        counted = tp | (difficulty == FrameMatches.NO_MATCH)
+        tp = true_positive_mask(f, setting)
+        counted = tp | (f.matched[s] == FrameMatches.NO_MATCH)
         pred.append(f.box[tp])
         gt.append(f.gt_boxes[f.matched[s][tp]])
         occ.append(f.gt_occlusion[f.matched[s][tp]])

@@ -1,0 +1,137 @@
+"""``python -m eval detector``: the detection evaluation of a shipped model (issue 4).
+
+On the first ``--frames`` frames of the val split of the model's own training data
+(disjoint from its training frames) it writes to ``--out``:
+
+- ``metrics.json`` / ``metrics.md``: every metric of ``jaxav.perception.metrics``
+  (KITTI AP|R40, NLL, coverage, ECE, Spearman, false-positive AUROCs), the Markdown
+  also printed;
+- ``fig6.png``: Fig. 6 of the paper, the true positives' predicted std of location,
+  width and length (total, epistemic, aleatoric) against distance and azimuth;
+- unless ``--no-surrogate``: the perception surrogate fitted to these frames, saved as
+  ``MODEL/surrogate.npz``, and its fidelity, ``surrogate_metrics.json`` (the same
+  metrics of the surrogate's samples on the same ground truth) and ``surrogate.md``
+  (detector and surrogate side by side, also printed);
+- when ``--kitti DIR`` holds KITTI-layout frames (``training/{velodyne,label_2,calib}``):
+  ``kitti_metrics.json``, the same metrics on every frame there (a sanity check on real
+  data; Vans count as background there, since the pipeline keeps Car labels only).
+"""
+
+from __future__ import annotations
+
+import argparse
+import pathlib
+
+import jax
+
+from jaxav import checkpoint, viz
+from jaxav.data import dataset, kitti
+from jaxav.perception import evaluation, metrics
+from jaxav.perception import surrogate as surrogate_lib
+from train.config import TrainConfig
+from train.log import to_json
+
+SURROGATE_FILE = "surrogate.npz"
+KEY_METRICS = (
+    ("ap/bev@0.7/moderate", "BEV AP, moderate, IoU 0.7 (%)"),
+    ("ap/3d@0.7/moderate", "3D AP, moderate, IoU 0.7 (%)"),
+    ("ap/bev@0.5/moderate", "BEV AP, moderate, IoU 0.5 (%)"),
+    ("num_tp", "true positives (BEV IoU 0.5)"),
+    ("num_fp", "false positives"),
+    ("coverage_1sigma/mean", "1-sigma coverage, mean (nominal 0.683)"),
+    ("coverage_2sigma/mean", "2-sigma coverage, mean (nominal 0.954)"),
+    ("nll/sum", "NLL, sum over parameters"),
+    ("fp_auroc/mutual_info", "false-positive AUROC, mutual information"),
+    ("fp_auroc/entropy", "false-positive AUROC, predictive entropy"),
+)
+
+
+def _write_json(path: pathlib.Path, results: dict[str, float]) -> None:
+    path.write_text(to_json(results, indent=2) + "\n")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="python -m eval detector", description="The detection evaluation of a shipped model (issue 4)."
+    )
+    parser.add_argument("--model", required=True, help="a model directory written by training (WORKDIR/model)")
+    parser.add_argument("--frames", type=int, default=400, help="first frames of the val split evaluated")
+    parser.add_argument("--samples", type=int, default=None, help="MC-dropout passes T (default: the model's)")
+    parser.add_argument("--out", default="out/detector", help="folder for the metrics and the figure")
+    parser.add_argument("--kitti", default="../shared/data/kitti", help="KITTI-layout directory for a sanity check")
+    parser.add_argument("--seed", type=int, default=0, help="dropout keys, point sampling, surrogate samples")
+    parser.add_argument("--no-surrogate", action="store_true", help="do not fit, save and score the surrogate")
+    args = parser.parse_args(argv)
+    if args.frames <= 0 or (args.samples is not None and args.samples <= 0):
+        parser.error(f"--frames {args.frames} and --samples {args.samples} must be positive")
+
+    model_dir = pathlib.Path(args.model)
+    try:
+        model = checkpoint.load_model(model_dir)
+        info = checkpoint.load_model_record(model_dir).get("info", {})
+        if "train_config" not in info:
+            raise checkpoint.CheckpointError(
+                f"{model_dir / checkpoint.MODEL_JSON}: info has no 'train_config' (the data the model was trained on)"
+            )
+        train_cfg = checkpoint.config_from_dict(TrainConfig, info["train_config"], f"{model_dir}: info.train_config")
+    except checkpoint.CheckpointError as e:
+        parser.error(str(e))
+    data_cfg, batch_size = train_cfg.data, train_cfg.eval_batch_size
+    out = pathlib.Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    key = jax.random.key(args.seed)
+
+    val = dataset.make_source(data_cfg, "val")
+    source = evaluation.FirstFrames(val, args.frames)
+    matches = evaluation.match_source(
+        model, source, data_cfg, batch_size, args.seed, jax.random.fold_in(key, 0), args.samples, progress=True
+    )
+    results = metrics.evaluate(matches)
+    _write_json(out / "metrics.json", results)
+    table = metrics.format_markdown(results)
+    (out / "metrics.md").write_text(table)
+    print(f"Detector {model_dir} on {len(matches)} val frames:\n\n{table}")
+
+    profiles = evaluation.uncertainty_profiles(matches)
+    title = (
+        f"Predicted std of the {len(profiles.distance)} true positives (BEV IoU > 0.5): "
+        "location sqrt(var_lon + var_lat), width, length"
+    )
+    fig = viz.plot_uncertainty_profiles(
+        profiles.distance, profiles.azimuth, profiles.sigma, evaluation.PROFILE_QUANTITIES, title
+    )
+    print(f"Fig. 6: {viz.save_figure(fig, out / 'fig6.png')}")
+
+    if not args.no_surrogate:
+        simulated = isinstance(val, dataset.SimulatedSource)
+        hidden = [evaluation.hidden_vehicles(val, i, data_cfg) for i in range(len(source))] if simulated else None
+        surrogate = surrogate_lib.fit(matches, evaluation.bev_range(data_cfg), hidden, seed=args.seed)
+        path = surrogate_lib.save(model_dir / SURROGATE_FILE, surrogate)
+        sampled = evaluation.surrogate_matches(
+            jax.random.fold_in(key, 1), surrogate, matches, hidden, model.cfg.max_detections
+        )
+        surrogate_results = metrics.evaluate(sampled)
+        _write_json(out / "surrogate_metrics.json", surrogate_results)
+        comparison = evaluation.comparison_markdown(
+            {"detector": results, "surrogate": surrogate_results}, KEY_METRICS
+        )
+        (out / "surrogate.md").write_text(comparison)
+        print(f"Surrogate {path} ({surrogate.features.shape[0]} records), on the frames it was fitted to:\n")
+        print(comparison)
+
+    kitti_root = pathlib.Path(args.kitti)
+    if kitti_root.is_dir():
+        try:
+            real = dataset.kitti_source(kitti_root, "all")
+        except kitti.KittiFormatError as e:
+            parser.error(str(e))
+        kitti_matches = evaluation.match_source(
+            model, real, data_cfg, batch_size, args.seed, jax.random.fold_in(key, 2), args.samples
+        )
+        kitti_results = metrics.evaluate(kitti_matches)
+        _write_json(out / "kitti_metrics.json", kitti_results)
+        print(f"KITTI {kitti_root}: {len(real)} frames\n")
+        print(evaluation.comparison_markdown({"KITTI": kitti_results}, KEY_METRICS))
+    else:
+        print(f"KITTI check skipped: no directory {kitti_root}")
+    return 0

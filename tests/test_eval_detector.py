@@ -1,0 +1,61 @@
+"""``python -m eval detector`` end to end on a randomly initialised tiny detector: the
+metrics, Fig. 6, the surrogate beside the model and its fidelity, the KITTI check on
+two generated KITTI-layout frames; and one-line errors for a bad model path."""
+
+import json
+import pathlib
+
+import pytest
+from flax import nnx
+
+from eval.__main__ import main
+from eval.detector import KEY_METRICS
+from jaxav import checkpoint
+from jaxav.data import generate
+from jaxav.perception import surrogate
+from jaxav.perception.model import PointRCNN
+from train import config as train_config
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+TINY = ROOT / "configs" / "train" / "tiny.py"
+
+
+@pytest.fixture(scope="module")
+def model_dir(tmp_path_factory) -> pathlib.Path:
+    cfg = train_config.load(TINY)
+    path = tmp_path_factory.mktemp("model") / "m"
+    model = PointRCNN(cfg.model, rngs=nnx.Rngs(0))
+    checkpoint.save_model(path, model, cfg.model, info={"train_config": checkpoint.config_to_dict(cfg)})
+    return path
+
+
+def test_detector_evaluation_writes_metrics_figure_surrogate_and_kitti_check(model_dir, tmp_path, capsys):
+    kitti_dir = tmp_path / "kitti"
+    generate.generate(kitti_dir, 2, seed=3, config=train_config.load(TINY).data.sim, progress=False)
+    out = tmp_path / "out"
+    argv = ["detector", "--model", str(model_dir), "--frames", "4", "--out", str(out), "--kitti", str(kitti_dir)]
+    assert main(argv) == 0
+    printed = capsys.readouterr().out
+    assert "| Car AP (R40) |" in printed and "| metric | detector | surrogate |" in printed
+
+    results = json.loads((out / "metrics.json").read_text())
+    assert results["num_frames"] == 4.0
+    for key in ("ap/bev@0.7/moderate", "ap/3d@0.7/moderate", "coverage_2sigma/mean", "nll/sum", "fp_auroc/mutual_info"):
+        assert key in results
+    assert (out / "metrics.md").read_text().startswith("| Car AP (R40) |")
+    assert (out / "fig6.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    surrogate_results = json.loads((out / "surrogate_metrics.json").read_text())
+    assert all(key in surrogate_results for key, _ in KEY_METRICS)
+    assert "| surrogate |" in (out / "surrogate.md").read_text()
+    assert json.loads((out / "kitti_metrics.json").read_text())["num_frames"] == 2.0
+
+    fitted = surrogate.load(model_dir / "surrogate.npz")
+    assert fitted.features.shape[1] == 3 and fitted.features.shape[0] >= 1
+
+
+def test_detector_evaluation_rejects_a_bad_model_path_with_a_usage_error(tmp_path, capsys):
+    missing = tmp_path / "nowhere"
+    with pytest.raises(SystemExit) as exit_info:
+        main(["detector", "--model", str(missing)])
+    assert exit_info.value.code == 2
+    assert f"{missing}: no such model directory" in capsys.readouterr().err
