@@ -62,9 +62,11 @@ def step_noisy(
     dt: float,
     params: VehicleParams,
     pose_noise_cov: jax.Array,
+    noise_scale: jax.Array | float = 1.0,
 ) -> jax.Array:
-    """Eq. 16: ``f(x_t, u_t) + w_t`` with ``w_t ~ N(0, Q)`` on the pose; ``Q`` is ``[3, 3]``."""
-    noise = jax.random.multivariate_normal(key, jnp.zeros(3), pose_noise_cov)
+    """Eq. 16: ``f(x_t, u_t) + w_t`` with ``w_t ~ N(0, Q)`` on the pose; ``Q`` is ``[3, 3]``
+    (positive definite), its standard deviation multiplied by ``noise_scale``."""
+    noise = noise_scale * jax.random.multivariate_normal(key, jnp.zeros(3), pose_noise_cov)
     nxt = step(state, control, dt, params)
     return nxt.at[:3].add(noise).at[2].set(wrap_angle(nxt[2] + noise[2]))
 

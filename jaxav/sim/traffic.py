@@ -77,9 +77,14 @@ def idm_acceleration(speed, desired, gap, leader_speed, cfg: TrafficConfig) -> j
 
 
 def _leaders(vehicles: Vehicles, ego_box: jax.Array, ego_speed: jax.Array, cfg: TrafficConfig):
-    """Gap and speed of each vehicle's leader, the ego included among the candidates."""
-    others = jnp.concatenate([vehicles.boxes, ego_box[None]], 0)
-    others_speed = jnp.concatenate([vehicles.speed, ego_speed[None]])
+    """Gap and speed of each vehicle's leader, the ego included among the candidates.
+    The ego may be yawed across the lanes: it enters the test as its axis-aligned
+    bounding box, moving at its speed along the road (``v cos yaw``)."""
+    c, s = jnp.abs(jnp.cos(ego_box[6])), jnp.abs(jnp.sin(ego_box[6]))
+    l, w = ego_box[3], ego_box[4]
+    ego_aabb = ego_box.at[3].set(l * c + w * s).at[4].set(l * s + w * c).at[6].set(0.0)
+    others = jnp.concatenate([vehicles.boxes, ego_aabb[None]], 0)
+    others_speed = jnp.concatenate([vehicles.speed, (ego_speed * jnp.cos(ego_box[6]))[None]])
     others_valid = jnp.concatenate([vehicles.valid, jnp.array([True])])
     return _gap_to_leader(vehicles.boxes, others, others_speed, others_valid, cfg)
 

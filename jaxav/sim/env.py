@@ -1,0 +1,128 @@
+"""The closed-loop world as a pure environment: ``reset(key, cfg) -> EnvState`` and
+``step(state, control, cfg) -> EnvState``.
+
+``init(scenario, key, cfg)`` starts an episode from a given scene (scenario sets
+sampled elsewhere). The ego is driven by a control ``[acceleration, steering angle]`` through the bicycle
+model with the actuator noise of Eq. 16 (``dynamics.step_noisy``, covariance
+``EnvConfig.motion_noise``, its std scaled down below ``noise_full_speed`` so that a car
+at rest stays put); the traffic moves with ``traffic.step`` and sees the ego
+as a possible leader. Every step checks the ground truth: collision of the ego box
+with a vehicle (``geometry.bev_boxes_overlap``), the clearance to the nearest vehicle
+(``geometry.bev_box_distance``), leaving the road, and arrival within ``goal_radius``
+of the goal. An episode is done at the first collision, at arrival, or after
+``max_steps``; stepping a done state returns it unchanged, so a batch of episodes runs
+in lock-step. Who computes the control (the planner in the loop,
+``jaxav.evaluation.closed_loop``, or a learner through ``jaxav.sim.brax_env``) is not
+this module's business. Both functions are written for one episode; vmap them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from jaxav import geometry
+from jaxav.config import check_fields
+from jaxav.planning.config import Matrix3
+from jaxav.planning.risk import in_road
+from jaxav.sim import dynamics, traffic
+from jaxav.sim.scenario import Scenario, ScenarioConfig, sample
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvConfig:
+    """The world of one episode (hashable: a jit static argument)."""
+
+    scenario: ScenarioConfig = ScenarioConfig()
+    dt: float = 0.1  # s per step
+    max_steps: int = 120  # steps per episode at most (12 s)
+    goal_radius: float = 1.0  # m, arrival: the ego centre this close to the goal
+    motion_noise: Matrix3 = ((0.002, 0.001, 0.0), (0.001, 0.002, 0.0), (0.0, 0.0, 0.0001))
+    # Q of Eq. 16 acting on the executed pose per step; a tenth of the planner's assumed
+    # pose noise in position and a hundredth in heading, so the planner's model is
+    # conservative (PlannerConfig.pose_noise is what the planner believes)
+    noise_full_speed: float = 1.0  # m/s; below it the noise std shrinks with the speed (none at rest)
+
+    def __post_init__(self):
+        check_fields(self, [
+            (self.dt > 0.0, "dt", "must be positive"),
+            (self.max_steps > 0, "max_steps", "must be positive"),
+            (self.goal_radius > 0.0, "goal_radius", "must be positive"),
+        ])  # fmt: skip
+
+
+@struct.dataclass
+class EnvState:
+    """One episode. ``scenario`` is the current ground truth: its ``ego_state`` is the
+    executed (true) ego state and its ``vehicles`` the traffic now."""
+
+    scenario: Scenario
+    key: jax.Array  # PRNG key of the motion noise
+    step: jax.Array  # [] int32 steps taken
+    collided: jax.Array  # [] bool, the ego box overlapped a vehicle (ends the episode)
+    off_road: jax.Array  # [] bool, the ego box left the road at some step
+    reached: jax.Array  # [] bool, the ego arrived at the goal (ends the episode)
+    done: jax.Array  # [] bool: collided, reached, or max_steps taken
+    clearance: jax.Array  # [] m, BEV distance from the ego box to the nearest vehicle now
+    distance_travelled: jax.Array  # [] m, path length of the executed trajectory
+
+
+def clearance(scenario: Scenario) -> jax.Array:
+    """``[]`` m: the BEV distance from the ego box to the nearest valid vehicle (0 when
+    they overlap, inf without vehicles)."""
+    gap = jax.vmap(lambda b: geometry.bev_box_distance(scenario.ego_box, b))(scenario.vehicles.boxes)
+    return jnp.min(jnp.where(scenario.vehicles.valid, gap, jnp.inf))
+
+
+def goal_distance(scenario: Scenario) -> jax.Array:
+    """``[]`` m from the ego centre to the goal position."""
+    return jnp.sqrt(jnp.sum((scenario.ego_state[:2] - scenario.goal[:2]) ** 2))
+
+
+def _judge(state: EnvState, cfg: EnvConfig) -> EnvState:
+    """The ground-truth checks of the current scene (module docstring)."""
+    sc = state.scenario
+    gap = clearance(sc)
+    collided = state.collided | (gap <= 0.0)
+    reached = state.reached | (~collided & (goal_distance(sc) <= cfg.goal_radius))
+    off_road = state.off_road | ~in_road(sc.ego_state[:3], 0.5 * sc.ego_size[:2], sc.road)
+    done = collided | reached | (state.step >= cfg.max_steps)
+    return state.replace(collided=collided, reached=reached, off_road=off_road, done=done, clearance=gap)
+
+
+def init(scenario: Scenario, key: jax.Array, cfg: EnvConfig) -> EnvState:
+    """An episode starting from ``scenario``, its motion noise drawn from ``key``."""
+    false = jnp.asarray(False)
+    state = EnvState(
+        scenario=scenario, key=key, step=jnp.asarray(0, jnp.int32), collided=false, off_road=false, reached=false,
+        done=false, clearance=jnp.asarray(jnp.inf), distance_travelled=jnp.asarray(0.0),
+    )
+    return _judge(state, cfg)
+
+
+def reset(key: jax.Array, cfg: EnvConfig) -> EnvState:
+    """A fresh episode on the scenario ``scenario.sample`` draws from ``key``."""
+    k_scene, k_noise = jax.random.split(key)
+    return init(sample(k_scene, cfg.scenario), k_noise, cfg)
+
+
+def step(state: EnvState, control: jax.Array, cfg: EnvConfig) -> EnvState:
+    """Advances one ``dt``: the ego under ``control [2]`` with Eq. 16 noise, the traffic
+    with the ego as a possible leader (both from the current scene), then the checks.
+    A done state is returned unchanged."""
+    sc = state.scenario
+    key, k_noise = jax.random.split(state.key)
+    q = jnp.asarray(cfg.motion_noise, jnp.float32)
+    moving = jnp.minimum(sc.ego_state[3] / cfg.noise_full_speed, 1.0)  # a car at rest does not drift
+    ego = dynamics.step_noisy(k_noise, sc.ego_state, control, cfg.dt, cfg.scenario.vehicle, q, moving)
+    vehicles = traffic.step(sc.vehicles, sc.ego_box, sc.ego_state[3], cfg.dt, cfg.scenario.traffic)
+    moved = jnp.sqrt(jnp.sum((ego[:2] - sc.ego_state[:2]) ** 2))
+    nxt = state.replace(
+        scenario=sc.replace(ego_state=ego, vehicles=vehicles), key=key, step=state.step + 1,
+        distance_travelled=state.distance_travelled + moved,
+    )
+    nxt = _judge(nxt, cfg)
+    return jax.tree.map(lambda old, new: jnp.where(state.done, old, new), state, nxt)
