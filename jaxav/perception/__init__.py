@@ -9,10 +9,10 @@ planner. Training losses are in ``losses``, evaluation metrics in ``metrics``.
 """
 
 from jaxav.perception import losses, metrics, pointnet2, rcnn, rpn, uncertainty
-from jaxav.perception.model import Detections, DetectorConfig, PointRCNN, predict
+from jaxav.perception.model import Detections, DetectorConfig, PointRCNN, detect, predict
 from jaxav.perception.uncertainty import BoxUncertainty, SpatialUncertainty, spatial_uncertainty
 
 __all__ = [
-    "BoxUncertainty", "Detections", "DetectorConfig", "PointRCNN", "SpatialUncertainty", "losses", "metrics",
+    "BoxUncertainty", "Detections", "DetectorConfig", "PointRCNN", "SpatialUncertainty", "detect", "losses", "metrics",
     "pointnet2", "predict", "rcnn", "rpn", "spatial_uncertainty", "uncertainty",
 ]

@@ -9,7 +9,6 @@ mean boxes go through a final rotated NMS to a fixed number of detections.
 from __future__ import annotations
 
 import dataclasses
-import functools
 
 import jax
 import jax.numpy as jnp
@@ -78,11 +77,11 @@ def stage2_passes(
     return pooled, prop.rois, prop.roi_valid, boxes, log_var, jax.nn.sigmoid(cls_logit)
 
 
-@functools.partial(nnx.jit, static_argnames=("num_samples",))
-def predict(model: PointRCNN, points: jax.Array, valid: jax.Array, key: jax.Array, num_samples: int) -> Detections:
+def detect(model: PointRCNN, points: jax.Array, valid: jax.Array, key: jax.Array, num_samples: int) -> Detections:
     """Detections with uncertainty of a batch of clouds ``points [B, N, 3 + C]`` (valid
     ``[B, N]``) from ``num_samples`` (T) MC-dropout passes of the stage-2 head, keyed by
-    ``key``; one jit call. Proposals with no pooled point, or a mean probability below
+    ``key``. ``predict`` is this function jitted (one jit call); call ``detect`` itself
+    inside another trace, on a model merged there (``nnx.merge``). Proposals with no pooled point, or a mean probability below
     ``score_threshold``, are dropped; the rest go through a BEV NMS."""
     cfg = model.cfg
     pooled, rois, roi_valid, boxes, log_var, prob = stage2_passes(model, points, valid, key, num_samples)
@@ -106,3 +105,6 @@ def predict(model: PointRCNN, points: jax.Array, valid: jax.Array, key: jax.Arra
         roi=take(rois),
         valid=ok,
     )
+
+
+predict = nnx.jit(detect, static_argnames=("num_samples",))
