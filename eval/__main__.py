@@ -1,8 +1,12 @@
-"""``python -m eval``: the main job on the embedded default world.
+"""``python -m eval``: the closed-loop evaluation, the main job of the README.
 
-Until the closed-loop evaluation lands, the main job samples one scenario of the
-default simulated highway, casts a KITTI-like LiDAR scan of it and renders both:
-``out/scene.png`` (world frame, bird's-eye view) and a JSON summary on stdout.
+- ``python -m eval [--config configs/eval/default.py] [--model checkpoints/cpu]``: the
+  planners of the config (PU-RRT, CC-RRT, CL-RRT) on its scenario sets with the shipped
+  detector in the loop, the paper's Table I and the beyond-paper metrics printed and
+  written to ``--out`` (``table.md``, ``results.json``, ``results.csv``, figures);
+  ``--config configs/eval/sweep.py`` is the large surrogate sweep.
+- ``python -m eval detector ...``: the detection evaluation (``eval/detector.py``).
+- ``python -m eval scene``: one simulated scene and its LiDAR scan, ``scene.png``.
 """
 
 from __future__ import annotations
@@ -11,32 +15,58 @@ import argparse
 import json
 import pathlib
 import sys
+import time
 
 import jax
 import numpy as np
 
+from jaxav import checkpoint
 from jaxav.config import ConfigError, apply_overrides, load_config
-from jaxav.sim import lidar
-from jaxav.sim.scenario import sample
+from jaxav.perception.surrogate import SurrogateError
+
+DEFAULT_CONFIG = "configs/eval/default.py"
+DEFAULT_MODEL = "checkpoints/cpu"
 
 
-def main(argv: list[str] | None = None) -> int:
-    argv = sys.argv[1:] if argv is None else argv
-    if argv[:1] == ["detector"]:  # python -m eval detector ...: the detection evaluation
-        from eval import detector
+def closed_loop(argv: list[str]) -> int:
+    from jaxav.evaluation import sweep
 
-        return detector.main(argv[1:])
     parser = argparse.ArgumentParser(prog="python -m eval", description=__doc__.splitlines()[0])
+    parser.add_argument("--config", default=DEFAULT_CONFIG, help="evaluation configuration file (EvalConfig)")
+    parser.add_argument("--set", action="append", default=[], metavar="NAME=VALUE", help="override a config field")
+    parser.add_argument("--model", default=DEFAULT_MODEL, help="model directory: the detector and its surrogate")
+    parser.add_argument("--out", default="out/closed_loop", help="folder for the tables and figures")
+    args = parser.parse_args(argv)
+    try:
+        cfg = apply_overrides(load_config(args.config), args.set)
+        if not isinstance(cfg, sweep.EvalConfig):
+            raise ConfigError(f"{args.config}: get_config() returned {type(cfg).__name__}, expected EvalConfig")
+        start = time.perf_counter()
+        results = sweep.run(cfg, args.model, args.out)
+    except (ConfigError, checkpoint.CheckpointError, SurrogateError) as e:
+        parser.error(str(e))
+    out = pathlib.Path(args.out)
+    print((out / "table.md").read_text())
+    print(json.dumps({"out": str(out), "wall_s": round(time.perf_counter() - start, 1),
+                      "device": str(jax.devices()[0]), "devices": jax.device_count(),
+                      "episodes": {s: {p: m["succ_1"]["n"] for p, m in r.items()} for s, r in results.items()}},
+                     indent=2))
+    return 0
+
+
+def scene(argv: list[str]) -> int:
+    import matplotlib.pyplot as plt
+
+    from jaxav import viz
+    from jaxav.sim import lidar
+    from jaxav.sim.scenario import sample
+
+    parser = argparse.ArgumentParser(prog="python -m eval scene", description="One scene and its LiDAR scan as PNG.")
     parser.add_argument("--config", default="configs/sim/default.py", help="scenario configuration file")
     parser.add_argument("--set", action="append", default=[], metavar="NAME=VALUE", help="override a config field")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", default="out", help="folder for the figure")
     args = parser.parse_args(argv)
-
-    import matplotlib.pyplot as plt
-
-    from jaxav import viz
-
     try:
         cfg = apply_overrides(load_config(args.config), args.set)
     except ConfigError as e:
@@ -66,6 +96,17 @@ def main(argv: list[str] | None = None) -> int:
     }
     print(json.dumps(summary, indent=2))
     return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if argv[:1] == ["detector"]:
+        from eval import detector
+
+        return detector.main(argv[1:])
+    if argv[:1] == ["scene"]:
+        return scene(argv[1:])
+    return closed_loop(argv)
 
 
 if __name__ == "__main__":

@@ -9,9 +9,10 @@ On the first ``--frames`` frames of the val split of the model's own training da
 - ``fig6.png``: Fig. 6 of the paper, the true positives' predicted std of location,
   width and length (total, epistemic, aleatoric) against distance and azimuth;
 - unless ``--no-surrogate``: the perception surrogate fitted to these frames, saved as
-  ``MODEL/surrogate.npz``, and its fidelity, ``surrogate_metrics.json`` (the same
-  metrics of the surrogate's samples on the same ground truth) and ``surrogate.md``
-  (detector and surrogate side by side, also printed);
+  ``MODEL/surrogate.npz``, and its fidelity: a surrogate fitted to the first half of
+  the frames is sampled on the ground truth of the second half, ``surrogate_metrics.json``
+  (the same metrics) and ``surrogate.md`` (detector and surrogate on that second half,
+  side by side, also printed);
 - when ``--kitti DIR`` holds KITTI-layout frames (``training/{velodyne,label_2,calib}``):
   ``kitti_metrics.json``, the same metrics on every frame there (a sanity check on real
   data; Vans count as background there, since the pipeline keeps Car labels only).
@@ -31,7 +32,6 @@ from jaxav.perception import surrogate as surrogate_lib
 from train.config import TrainConfig
 from train.log import to_json
 
-SURROGATE_FILE = "surrogate.npz"
 KEY_METRICS = (
     ("ap/bev@0.7/moderate", "BEV AP, moderate, IoU 0.7 (%)"),
     ("ap/3d@0.7/moderate", "3D AP, moderate, IoU 0.7 (%)"),
@@ -105,18 +105,25 @@ def main(argv: list[str] | None = None) -> int:
     if not args.no_surrogate:
         simulated = isinstance(val, dataset.SimulatedSource)
         hidden = [evaluation.hidden_vehicles(val, i, data_cfg) for i in range(len(source))] if simulated else None
-        surrogate = surrogate_lib.fit(matches, evaluation.bev_range(data_cfg), hidden, seed=args.seed)
-        path = surrogate_lib.save(model_dir / SURROGATE_FILE, surrogate)
+        bev = evaluation.bev_range(data_cfg)
+        surrogate = surrogate_lib.fit(matches, bev, hidden, seed=args.seed)
+        path = surrogate_lib.save(model_dir / surrogate_lib.FILE_NAME, surrogate)
+        # Fidelity on frames the surrogate was not fitted to: fit on the first half, score on the second.
+        half = len(matches) // 2
+        first = surrogate_lib.fit(matches[:half], bev, hidden[:half] if hidden else None, seed=args.seed)
+        held_out, held_out_hidden = matches[half:], hidden[half:] if hidden else None
         sampled = evaluation.surrogate_matches(
-            jax.random.fold_in(key, 1), surrogate, matches, hidden, model.cfg.max_detections
+            jax.random.fold_in(key, 1), first, held_out, held_out_hidden, model.cfg.max_detections
         )
+        results_held_out = metrics.evaluate(held_out)
         surrogate_results = metrics.evaluate(sampled)
         _write_json(out / "surrogate_metrics.json", surrogate_results)
         comparison = evaluation.comparison_markdown(
-            {"detector": results, "surrogate": surrogate_results}, KEY_METRICS
+            {"detector": results_held_out, "surrogate": surrogate_results}, KEY_METRICS
         )
         (out / "surrogate.md").write_text(comparison)
-        print(f"Surrogate {path} ({surrogate.features.shape[0]} records), on the frames it was fitted to:\n")
+        print(f"Surrogate {path} ({surrogate.features.shape[0]} records, all {len(matches)} frames). Fidelity: a "
+              f"surrogate fitted to the first {half} frames against the detector on the other {len(held_out)}:\n")
         print(comparison)
 
     kitti_root = pathlib.Path(args.kitti)

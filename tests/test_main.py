@@ -1,24 +1,55 @@
-"""The README's main job, ``python -m eval``: a scene and its scan rendered to PNG."""
+"""The README's main job, ``python -m eval``: the closed loop on a tiny configuration
+(tables, CSV, JSON, figures), its configuration errors, and ``python -m eval scene``."""
 
+import csv
 import json
 
 import pytest
 
 from eval.__main__ import main
 
+PNG = b"\x89PNG\r\n\x1a\n"
 
-def test_main_job_writes_the_scene_figure_and_a_summary(tmp_path, capsys):
-    assert main(["--out", str(tmp_path), "--seed", "1"]) == 0
+
+def test_closed_loop_main_job_writes_the_tables_and_figures(tmp_path, capsys):
+    assert main(["--config", "configs/eval/tiny.py", "--out", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "| set | planner | succ_1 %" in out and "| t1 | pu_rrt |" in out and "| t4 | cl_rrt |" in out
+    record = json.loads((tmp_path / "results.json").read_text())
+    assert set(record["results"]) == {"t1", "t4"}
+    assert set(record["results"]["t4"]) == {"pu_rrt", "cl_rrt", "pu_rrt@0.9"}
+    for m in record["results"]["t1"]["pu_rrt"].values():
+        assert m["n"] >= 0
+    rows = list(csv.DictReader(open(tmp_path / "results.csv")))
+    assert {r["metric"] for r in rows} >= {"succ_1", "succ_2", "succ_3", "risk_max", "collision_rate"}
+    for name in ("trajectories.png", "risk.png", "collision_vs_p_safe.png"):
+        assert (tmp_path / name).read_bytes()[:8] == PNG
+
+
+def test_closed_loop_main_job_reports_bad_input_in_one_line(tmp_path, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        main(["--config", "configs/eval/tiny.py", "--set", "episodes=3", "--out", str(tmp_path)])
+    assert exit_info.value.code == 2
+    assert "EvalConfig.episodes=3" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exit_info:
+        main(["--config", "configs/eval/tiny.py", "--set", "loop.perception.mode=surrogate",
+              "--model", str(tmp_path / "missing"), "--out", str(tmp_path)])
+    assert exit_info.value.code == 2
+    assert "missing" in capsys.readouterr().err
+
+
+def test_scene_writes_the_figure_and_a_summary(tmp_path, capsys):
+    assert main(["scene", "--out", str(tmp_path), "--seed", "1"]) == 0
     summary = json.loads(capsys.readouterr().out)
     png = tmp_path / "scene.png"
-    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert png.read_bytes()[:8] == PNG
     assert summary["figure"] == str(png)
     assert 0 < summary["vehicles_with_points"] <= summary["vehicles"]
     assert 0 < summary["returns"] <= summary["rays"] == 64 * 2048
 
 
-def test_main_job_rejects_a_bad_override_with_a_usage_error(capsys):
+def test_scene_rejects_a_bad_override_with_a_usage_error(capsys):
     with pytest.raises(SystemExit) as exit_info:
-        main(["--set", "num_lanes=1"])
+        main(["scene", "--set", "num_lanes=1"])
     assert exit_info.value.code == 2
     assert "ScenarioConfig.num_lanes=1" in capsys.readouterr().err

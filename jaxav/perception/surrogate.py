@@ -46,6 +46,7 @@ from jaxav import geometry
 from jaxav.perception import metrics
 
 FORMAT = 1
+FILE_NAME = "surrogate.npz"  # the surrogate of a model, beside it in the model directory
 FEATURES = ("distance", "observation_angle", "occluded_fraction")
 FEATURE_SCALE = (10.0, 0.5, 0.25)  # m, rad, fraction: one unit of each counts the same in the kNN distance
 NUM_RAYS = 16  # bearings per box of occluded_fraction

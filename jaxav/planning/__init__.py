@@ -20,6 +20,5 @@ from jaxav.planning.types import ObstacleBelief, Path, PlanResult, PlanStats, Pr
 __all__ = [
     "ObstacleBelief", "Path", "PlanResult", "PlanStats", "PlannerConfig", "Problem", "ProblemError", "Tree",
     "belief_from_boxes", "make_batch_planner", "make_planner", "make_replanner", "pack_nearest", "problem_from_scenario",
-    "risk",
-    "validate_problem",
+    "risk", "validate_problem",
 ]

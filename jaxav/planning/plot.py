@@ -24,7 +24,7 @@ _STATUS = {PlanResult.REACHED: "reached", PlanResult.FALLBACK: "fallback",
            PlanResult.START_INFEASIBLE: "start infeasible", PlanResult.INVALID_INPUT: "invalid input"}
 
 
-def _ellipse(centre, cov, n_std, **kw) -> Ellipse:
+def uncertainty_ellipse(centre, cov, n_std, **kw) -> Ellipse:
     """The ``n_std`` ellipse of a 2x2 covariance."""
     values, vectors = np.linalg.eigh(np.asarray(cov, float))
     angle = np.degrees(np.arctan2(vectors[1, 1], vectors[0, 1]))
@@ -93,7 +93,8 @@ def plot_plan(ax, problem: Problem, result: PlanResult, cfg: PlannerConfig, elli
         ax.plot(states[:, 0], states[:, 1], color="tab:red", lw=1.8, zorder=4, label="selected path")
         covs = np.asarray(path.covs)[valid]
         for i in range(0, len(states), ellipse_every):
-            ax.add_patch(_ellipse(states[i, :2], covs[i, :2, :2], n_std, fill=False, ec="tab:red", lw=0.6, zorder=4))
+            ax.add_patch(uncertainty_ellipse(states[i, :2], covs[i, :2, :2], n_std, fill=False, ec="tab:red", lw=0.6,
+                                             zorder=4))
         draw_boxes(ax, _ego_box(states[-1], problem), "tab:red", lw=1.0)
     draw_boxes(ax, _ego_box(np.asarray(problem.ego_state), problem), "tab:red", "ego", lw=2.0)
     ax.add_patch(plt.Circle(tuple(goal), float(problem.goal_radius), color="tab:green", alpha=0.4, zorder=3))

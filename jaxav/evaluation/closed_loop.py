@@ -1,0 +1,259 @@
+"""The closed loop (Alg. 2): perceive, replan, track, for whole episodes in parallel.
+
+One episode of ``ClosedLoopConfig.env.max_steps`` steps runs ``num_cycles`` planning
+cycles. Each cycle perceives the current ground truth (``jaxav.evaluation.perception``),
+builds the planning problem from the true ego state (localisation covariance
+``planner.initial_cov``), replans with ``make_replanner`` (keeping the rest of the
+previous path when it is still better), then tracks the reference path for
+``replan_every`` steps of ``jaxav.sim.env.step`` with the controller ``track``. At every
+executed step the waypoint risk is judged with the perception uncertainty (Eq. 22 with
+the beliefs of the cycle, their per-obstacle covariances and misdetection filter of
+PU-RRT whatever the planner, and the planned pose covariance of the tracked waypoint),
+so the three planners are scored alike. Done episodes skip their cycles.
+
+``make_rollout(cfg, perceive)(keys [B], scenarios [B]) -> Episodes [B]`` runs a batch:
+episode ``b`` starts from ``scenarios[b]`` and draws its motion noise, perception and
+planning keys from ``keys[b]``, so planners given the same keys and scenarios see the
+same scenes and noise draws. The batch
+axis is added at one place: a sequential ``lax.map`` over episodes (fastest on a CPU,
+where planning loops of a vmapped batch run as long as their slowest member) or
+vmapped groups of ``group_size``; with several devices the batch is split over a
+one-axis mesh (``shard_map``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+from jax.sharding import Mesh, PartitionSpec
+
+from jaxav.config import check_fields
+from jaxav.geometry import wrap_angle
+from jaxav.planning import risk as risk_lib
+from jaxav.planning.config import PlannerConfig
+from jaxav.planning.pu_rrt import make_replanner
+from jaxav.planning.steer import tracking_errors
+from jaxav.planning.types import ObstacleBelief, Path, PlanResult, Problem
+from jaxav.evaluation.perception import PerceptionConfig
+from jaxav.sim import dynamics, env
+from jaxav.sim.scenario import Scenario
+
+Perceive = Callable[[jax.Array, Scenario], ObstacleBelief]
+
+
+@dataclasses.dataclass(frozen=True)
+class ClosedLoopConfig:
+    """One closed-loop experiment: world, perception, planner, cycle (hashable)."""
+
+    env: env.EnvConfig = env.EnvConfig()
+    perception: PerceptionConfig = PerceptionConfig()
+    planner: PlannerConfig = PlannerConfig()
+    judge: PlannerConfig = PlannerConfig()  # whose uncertainty model scores the waypoint risk (PU-RRT's)
+    replan_every: int = 10  # steps executed per planning cycle (1 s)
+    lookahead: int = 5  # waypoints between the nearest one and the steering target
+    stopping_decel: float = 3.0  # m/s^2, braking towards the end of a path that misses the goal
+    group_size: int = 1  # episodes vmapped together (1: a sequential map, best on a CPU)
+
+    def __post_init__(self):
+        check_fields(self, [
+            (self.replan_every > 0, "replan_every", "must be positive"),
+            (self.lookahead > 0, "lookahead", "must be positive"),
+            (self.group_size > 0, "group_size", "must be positive"),
+            (self.planner.dt == self.env.dt, "planner.dt", f"must equal env.dt={self.env.dt}"),
+        ])  # fmt: skip
+
+    @property
+    def num_cycles(self) -> int:
+        return math.ceil(self.env.max_steps / self.replan_every)
+
+
+@struct.dataclass
+class Episodes:
+    """What the metrics need of episodes (leading axes ``[B]`` when batched); per step
+    ``S = num_cycles * replan_every``, per cycle ``C``."""
+
+    ego: jax.Array  # [S + 1, 4] executed (true) ego states, the start first
+    executed: jax.Array  # [S] bool, the step was taken (the episode was not done yet)
+    risk: jax.Array  # [S] judged waypoint risk at the pose after each step (Eq. 22)
+    clearance: jax.Array  # [S] m, BEV distance to the nearest true vehicle after each step
+    collided: jax.Array  # [] bool
+    reached: jax.Array  # [] bool
+    off_road: jax.Array  # [] bool
+    steps: jax.Array  # [] int32 steps taken
+    distance_travelled: jax.Array  # [] m
+    goal: jax.Array  # [2] goal position
+    start_clearance: jax.Array  # [] m, clearance at the start
+    status: jax.Array  # [C] int32 PlanResult status of each cycle (-1: skipped, episode done)
+    reused: jax.Array  # [C] bool, the cycle kept its previous path (Alg. 2)
+    iterations: jax.Array  # [C] int32 tree samples processed
+    beliefs: ObstacleBelief  # [C, K] the beliefs of each cycle (for figures)
+
+
+def track(ego: jax.Array, path: Path, stop_at_end: jax.Array, prev_errors: jax.Array, cfg: ClosedLoopConfig
+          ) -> tuple[jax.Array, jax.Array]:
+    """The tracking controller: control ``[2]`` and tracking errors ``[2]`` that follow
+    the reference ``path`` from the true state ``ego [4]``. Steering: the PD law of the
+    planner's steering (``PlannerConfig.kp_heading``, ``kd_heading``) on the heading
+    error to the waypoint ``lookahead`` past the nearest one (near the end, a point that
+    far beyond the last waypoint along its heading); speed: the planner's speed
+    loop towards the next waypoint's speed, capped when ``stop_at_end`` (a path that
+    does not reach the goal) so that the ego comes to rest at the path's end with a
+    deceleration of ``stopping_decel``; to rest without a path (a stop in lane, which the
+    traffic behind brakes for). ``prev_errors`` are the
+    errors of the previous step (the D term); pass this step's own on a first step."""
+    p = cfg.planner
+    last = jnp.maximum(path.length - 1, 0)
+    distance = jnp.where(path.valid, jnp.sum((path.states[:, :2] - ego[:2]) ** 2, -1), jnp.inf)
+    nearest = jnp.argmin(distance)
+    end = path.states[last]
+    beyond = jnp.maximum(nearest + cfg.lookahead - last, 0) * p.dt * jnp.maximum(end[3], p.min_speed)
+    target = jnp.where(beyond > 0, end[:2] + beyond * jnp.stack([jnp.cos(end[2]), jnp.sin(end[2])]),
+                       path.states[jnp.minimum(nearest + cfg.lookahead, last), :2])
+    v_ref = jnp.where((path.length > 0) & (nearest < last), path.states[jnp.minimum(nearest + 1, last), 3], 0.0)
+    step = jnp.sqrt(jnp.sum(jnp.diff(path.states[:, :2], axis=0) ** 2, -1))  # [P - 1]
+    ahead = jnp.sum(jnp.where((jnp.arange(step.shape[0]) >= nearest) & (jnp.arange(step.shape[0]) < last), step, 0.0))
+    v_ref = jnp.where(stop_at_end, jnp.minimum(v_ref, jnp.sqrt(2.0 * cfg.stopping_decel * ahead)), v_ref)
+    errors = tracking_errors(ego, target)
+    rate = wrap_angle(errors[0] - prev_errors[0]) / p.dt
+    steer = jnp.where(path.length > 0, p.kp_heading * errors[0] + p.kd_heading * rate, 0.0)
+    control = dynamics.clip_control(jnp.stack([p.speed_gain * (v_ref - ego[3]), steer]), p.vehicle)
+    return control, errors
+
+
+def problem_of(state: env.EnvState, belief: ObstacleBelief, cfg: ClosedLoopConfig) -> Problem:
+    """The planning problem of the current state: the true ego state with the planner's
+    localisation covariance, the goal, the road and the beliefs."""
+    sc = state.scenario
+    return Problem(
+        ego_state=sc.ego_state,
+        ego_cov=jnp.asarray(cfg.planner.initial_cov, jnp.float32),
+        ego_half_extent=0.5 * sc.ego_size[:2],
+        goal=sc.goal[:2],
+        goal_radius=jnp.asarray(cfg.planner.goal_radius, jnp.float32),
+        road=sc.road,
+        obstacles=belief,
+    )
+
+
+def judged_risk(ego: jax.Array, cov: jax.Array, time: jax.Array, half: jax.Array, belief: ObstacleBelief,
+                judge: PlannerConfig) -> jax.Array:
+    """``[]`` Eq. 22 at the executed pose ``ego [4]`` with pose covariance ``cov``,
+    ``time`` s after the beliefs were formed, under ``judge``'s uncertainty model."""
+    keep, s_j = risk_lib.kept_obstacles(belief, judge), risk_lib.obstacle_covariance(belief, judge)
+    return risk_lib.pose_checks(ego[:3], cov, time, half, belief, s_j, keep)[0]
+
+
+def make_episode(cfg: ClosedLoopConfig, perceive: Perceive) -> Callable[[jax.Array, Scenario], Episodes]:
+    """``episode(key, scenario) -> Episodes``: one episode from ``scenario`` (module
+    docstring), its motion noise, perception and planning keyed by ``key``."""
+    replan = make_replanner(cfg.planner)
+    steps = cfg.replan_every
+
+    def execute(state: env.EnvState, path: Path, stop_at_end: jax.Array, belief: ObstacleBelief):
+        half = 0.5 * state.scenario.ego_size[:2]
+
+        def one(carry, k):
+            state, errors = carry
+            control, errors = track(state.scenario.ego_state, path, stop_at_end, errors, cfg)
+            nxt = env.step(state, control, cfg.env)
+            ego = nxt.scenario.ego_state
+            index = jnp.argmin(jnp.where(path.valid, jnp.sum((path.states[:, :2] - ego[:2]) ** 2, -1), jnp.inf))
+            cov = jnp.where(path.length > 0, path.covs[index], jnp.asarray(cfg.planner.initial_cov, jnp.float32))
+            r = judged_risk(ego, cov, (k + 1) * cfg.env.dt, half, belief, cfg.judge)
+            row = (ego, ~state.done, jnp.where(state.done, 0.0, r), nxt.clearance)
+            return (nxt, errors), row
+
+        errors = track(state.scenario.ego_state, path, stop_at_end, jnp.zeros(2), cfg)[1]  # no D kick on the first step
+        (state, _), rows = jax.lax.scan(one, (state, errors), jnp.arange(steps))
+        return state, rows
+
+    def cycle(carry, key):
+        state, previous = carry
+        k_perceive, k_plan = jax.random.split(key)
+
+        def active(state, previous):
+            belief = perceive(k_perceive, state.scenario)
+            result = replan(k_plan, problem_of(state, belief, cfg), previous)
+            state, rows = execute(state, result.path, result.status != PlanResult.REACHED, belief)
+            info = (result.status, result.reused_previous, result.stats.iterations)
+            return state, result.path, rows, info, belief
+
+        def skipped(state, previous):
+            shape = jax.eval_shape(perceive, k_perceive, state.scenario)
+            belief = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), shape)
+            state_rows = jnp.broadcast_to(state.scenario.ego_state, (steps, 4))
+            rows = (state_rows, jnp.zeros(steps, bool), jnp.zeros(steps), jnp.full(steps, state.clearance))
+            info = (jnp.asarray(-1, jnp.int32), jnp.asarray(False), jnp.asarray(0, jnp.int32))
+            return state, previous, rows, info, belief
+
+        state, path, rows, info, belief = jax.lax.cond(state.done, skipped, active, state, previous)
+        return (state, path), (rows, info, belief)
+
+    def episode(key: jax.Array, scenario: Scenario) -> Episodes:
+        k_noise, k_loop = jax.random.split(key)
+        start = env.init(scenario, k_noise, cfg.env)
+        keys = jax.random.split(k_loop, cfg.num_cycles)
+        (final, _), (rows, info, beliefs) = jax.lax.scan(
+            cycle, (start, Path.empty(cfg.planner.max_path_len)), keys
+        )
+        ego, executed, risk, gap = (x.reshape((-1,) + x.shape[2:]) for x in rows)
+        return Episodes(
+            ego=jnp.concatenate([start.scenario.ego_state[None], ego]),
+            executed=executed,
+            risk=risk,
+            clearance=gap,
+            collided=final.collided,
+            reached=final.reached,
+            off_road=final.off_road,
+            steps=final.step,
+            distance_travelled=final.distance_travelled,
+            goal=start.scenario.goal[:2],
+            start_clearance=start.clearance,
+            status=info[0],
+            reused=info[1],
+            iterations=info[2],
+            beliefs=beliefs,
+        )
+
+    return episode
+
+
+def make_rollout(cfg: ClosedLoopConfig, perceive: Perceive, devices: list | None = None
+                 ) -> Callable[[jax.Array, Scenario], Episodes]:
+    """``rollout(keys [B], scenarios [B]) -> Episodes [B]``, jitted: groups of
+    ``cfg.group_size`` episodes vmapped, the groups one after another; with several
+    ``devices`` (default ``jax.devices()``) the batch, a multiple of ``len(devices) *
+    group_size``, is split over a mesh with one axis ``"batch"``. The scenarios are an
+    argument, not part of the compiled function: scenario sets of one shape share one
+    compilation."""
+    episode = make_episode(cfg, perceive)
+
+    def local(keys: jax.Array, scenarios: Scenario) -> Episodes:
+        if cfg.group_size == 1:
+            return jax.lax.map(lambda args: episode(*args), (keys, scenarios))
+        grouped = jax.tree.map(lambda x: x.reshape((-1, cfg.group_size) + x.shape[1:]), (keys, scenarios))
+        out = jax.lax.map(lambda args: jax.vmap(episode)(*args), grouped)
+        return jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), out)
+
+    devices = jax.devices() if devices is None else devices
+    if len(devices) == 1:
+        run = jax.jit(local)
+    else:
+        mesh = Mesh(np.asarray(devices), ("batch",))
+        batch = PartitionSpec("batch")
+        # check_vma=False: the planner's loops start from constant (unvarying) carries.
+        run = jax.jit(jax.shard_map(local, mesh=mesh, in_specs=(batch, batch), out_specs=batch, check_vma=False))
+    multiple = len(devices) * cfg.group_size
+
+    def rollout(keys: jax.Array, scenarios: Scenario) -> Episodes:
+        if keys.shape[0] % multiple:
+            raise ValueError(f"a batch of {keys.shape[0]} episodes is not a multiple of devices x group_size = {multiple}")
+        return run(keys, scenarios)
+
+    return rollout

@@ -1,0 +1,145 @@
+"""Closed-loop metrics: the paper's Table I, and the Monte Carlo collision rate.
+
+As the authors compute them (../shared/DESIGN.md), over the trials (episodes) of one
+planner on one scenario set, with the waypoints being the executed ego states:
+
+- ``succ_1``: every waypoint collision-free against the ground truth;
+- ``succ_2``: ``succ_1`` and the ego ends within the goal radius;
+- ``succ_3``: ``succ_2`` and the largest waypoint risk, judged with the perception
+  uncertainty (``closed_loop.judged_risk``), stays below ``1 - p_safe``;
+- ``risk_max`` / ``risk_avg``: the mean over trials of the largest / mean waypoint risk;
+- ``n_waypoints`` and ``length`` (m): means over the ``succ_2`` trials.
+
+Beyond the paper: ``collision_rate`` (1 - ``succ_1``: each trial is one Monte Carlo draw
+of the scenario, the motion noise and the perception), compared with the bound
+``1 - p_safe`` that the planner's chance constraint promises per waypoint;
+``min_clearance`` (m, mean over trials of the smallest distance to any vehicle),
+``time_to_goal`` (s, over the arrived trials), ``off_road``, and the planning cycles'
+outcomes. Every figure comes with a 95% confidence interval: Wilson's for
+proportions, the normal approximation of the mean otherwise.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from jaxav.evaluation.closed_loop import Episodes
+from jaxav.planning.types import PlanResult
+
+Z95 = 1.959963984540054  # two-sided 95% normal quantile
+
+
+def wilson_interval(successes: int, trials: int, z: float = Z95) -> tuple[float, float]:
+    """Wilson score interval of a binomial proportion (``(nan, nan)`` without trials)."""
+    if trials == 0:
+        return math.nan, math.nan
+    p = successes / trials
+    denom = 1.0 + z * z / trials
+    centre = (p + z * z / (2 * trials)) / denom
+    half = z * math.sqrt(p * (1 - p) / trials + z * z / (4 * trials * trials)) / denom
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def proportion(flags: np.ndarray) -> dict[str, float]:
+    """``{"value", "lo", "hi", "n"}`` of the fraction of True ``flags``."""
+    flags = np.asarray(flags, bool)
+    lo, hi = wilson_interval(int(flags.sum()), flags.size)
+    return {"value": float(flags.mean()) if flags.size else math.nan, "lo": lo, "hi": hi, "n": int(flags.size)}
+
+
+def mean(values: np.ndarray) -> dict[str, float]:
+    """``{"value", "lo", "hi", "n"}``: the mean of ``values`` with a normal 95% interval."""
+    values = np.asarray(values, np.float64)
+    n = values.size
+    if n == 0:
+        return {"value": math.nan, "lo": math.nan, "hi": math.nan, "n": 0}
+    m = float(values.mean())
+    half = Z95 * float(values.std(ddof=1)) / math.sqrt(n) if n > 1 else math.nan
+    return {"value": m, "lo": m - half, "hi": m + half, "n": int(n)}
+
+
+def episode_outcomes(ep: Episodes, p_safe: float, dt: float) -> dict[str, np.ndarray]:
+    """Per-trial quantities ``[B]`` of a batch of episodes (host NumPy)."""
+    executed = np.asarray(ep.executed)
+    risk = np.where(executed, np.asarray(ep.risk), 0.0)
+    steps = np.maximum(executed.sum(1), 1)
+    succ_1 = ~np.asarray(ep.collided)
+    succ_2 = succ_1 & np.asarray(ep.reached)
+    max_risk = risk.max(1)
+    clearance = np.where(executed, np.asarray(ep.clearance), np.inf).min(1)
+    return {
+        "succ_1": succ_1,
+        "succ_2": succ_2,
+        "succ_3": succ_2 & (max_risk < 1.0 - p_safe),
+        "max_risk": max_risk,
+        "mean_risk": risk.sum(1) / steps,
+        "n_waypoints": executed.sum(1),
+        "length": np.asarray(ep.distance_travelled),
+        "min_clearance": np.minimum(clearance, np.asarray(ep.start_clearance)),
+        "time": np.asarray(ep.steps) * dt,
+        "off_road": np.asarray(ep.off_road),
+        "reached": np.asarray(ep.reached),
+    }
+
+
+def summarize(ep: Episodes, p_safe: float, dt: float) -> dict[str, dict[str, float]]:
+    """The metrics of the module docstring of one planner's batch of episodes."""
+    o = episode_outcomes(ep, p_safe, dt)
+    status = np.asarray(ep.status)
+    planned = status >= 0
+    out = {
+        "succ_1": proportion(o["succ_1"]),
+        "succ_2": proportion(o["succ_2"]),
+        "succ_3": proportion(o["succ_3"]),
+        "risk_max": mean(o["max_risk"]),
+        "risk_avg": mean(o["mean_risk"]),
+        "n_waypoints": mean(o["n_waypoints"][o["succ_2"]]),
+        "length": mean(o["length"][o["succ_2"]]),
+        "collision_rate": proportion(~o["succ_1"]),
+        "min_clearance": mean(o["min_clearance"][np.isfinite(o["min_clearance"])]),
+        "time_to_goal": mean(o["time"][o["reached"]]),
+        "off_road": proportion(o["off_road"]),
+        "cycles_reached": proportion(status[planned] == PlanResult.REACHED),
+        "cycles_fallback": proportion(status[planned] == PlanResult.FALLBACK),
+        "cycles_start_infeasible": proportion(status[planned] == PlanResult.START_INFEASIBLE),
+        "cycles_reused": proportion(np.asarray(ep.reused)[planned]),
+    }
+    out["collision_bound"] = {"value": 1.0 - p_safe, "lo": 1.0 - p_safe, "hi": 1.0 - p_safe, "n": 0}
+    return out
+
+
+TABLE_COLUMNS = (
+    ("succ_1", "succ_1 %", 100.0), ("succ_2", "succ_2 %", 100.0), ("succ_3", "succ_3 %", 100.0),
+    ("risk_max", "Risk-max", 1.0), ("risk_avg", "Risk-avg", 1.0), ("n_waypoints", "n_waypoints", 1.0),
+    ("length", "length m", 1.0),
+)
+BEYOND_COLUMNS = (
+    ("collision_rate", "collision % [95% CI]", 100.0), ("min_clearance", "min clearance m", 1.0),
+    ("time_to_goal", "time to goal s", 1.0), ("off_road", "off road %", 100.0),
+    ("cycles_fallback", "fallback cycles %", 100.0),
+)
+
+
+def _cell(m: dict[str, float], scale: float, interval: bool) -> str:
+    if m["n"] == 0 or not math.isfinite(m["value"]):
+        return "-"
+    digits = 1 if scale == 100.0 else 3
+    text = f"{m['value'] * scale:.{digits}f}"
+    if interval and math.isfinite(m["lo"]):
+        text += f" [{m['lo'] * scale:.{digits}f}, {m['hi'] * scale:.{digits}f}]"
+    return text
+
+
+def format_table(results: dict[str, dict[str, dict[str, dict[str, float]]]], columns=TABLE_COLUMNS,
+                 interval: bool = False) -> str:
+    """A Markdown table in the layout of the paper's Table I: one row per (scenario set,
+    planner) of ``results[set][planner] = summarize(...)``."""
+    header = "| set | planner | " + " | ".join(c[1] for c in columns) + " |"
+    lines = [header, "|" + "---|" * (len(columns) + 2)]
+    for set_name, planners in results.items():
+        for planner, m in planners.items():
+            cells = [_cell(m[key], scale, interval) for key, _, scale in columns]
+            lines.append(f"| {set_name} | {planner} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)

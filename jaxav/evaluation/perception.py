@@ -1,0 +1,161 @@
+"""Perception in the loop: from the ground-truth scene to the planner's obstacle beliefs.
+
+``make_perceive(cfg, model=None, surrogate=None)`` returns ``perceive(key, scenario) ->
+ObstacleBelief`` (world frame, ``cfg.num_obstacles`` slots, nearest first) for one
+scene, in one of three modes:
+
+- ``detector``: a LiDAR scan of the scene (``jaxav.sim.lidar.scan``), cropped to the
+  detector's point range and sampled to its number of points as in training
+  (``select_points``), the probabilistic PointRCNN with T MC-dropout passes
+  (``model.predict``), and the spatial uncertainty of Eq. 13-15 in the world frame
+  (``belief_from_detections``).
+- ``surrogate``: the per-obstacle error model fitted to that detector
+  (``jaxav.perception.surrogate``) draws the detections instead: for sweeps too large
+  for the network on a CPU.
+- ``ground_truth``: the true boxes with a fixed isotropic uncertainty (tests, oracle).
+
+The detector sees one frame and reports no velocity. The planner needs one, so each
+detection takes the velocity of the nearest true vehicle within ``association_radius``
+(a perfect tracker), and zero when there is none (false positives stand still).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+from flax import nnx
+
+from jaxav.config import check_fields
+from jaxav.data.dataset import DataConfig
+from jaxav.geometry import world_boxes_to_frame
+from jaxav.perception import surrogate as surrogate_lib
+from jaxav.perception.metrics import FrameDetections
+from jaxav.perception.model import PointRCNN, detect
+from jaxav.perception.uncertainty import spatial_uncertainty
+from jaxav.planning.problem import belief_from_boxes, pack_nearest
+from jaxav.planning.types import ObstacleBelief
+from jaxav.sim import lidar
+from jaxav.sim.scenario import Scenario
+from jaxav.sim.traffic import Vehicles
+
+MODES = ("detector", "surrogate", "ground_truth")
+_DATA = DataConfig()
+
+
+@dataclasses.dataclass(frozen=True)
+class PerceptionConfig:
+    """How the planner's beliefs are made (hashable: a jit static argument)."""
+
+    mode: str = "surrogate"  # one of MODES
+    num_obstacles: int = 16  # K, belief slots handed to the planner (nearest first)
+    lidar: lidar.LidarConfig = lidar.LidarConfig.hdl64()  # detector: the sensor
+    point_range: tuple[float, float, float, float, float, float] = _DATA.point_range  # detector: as trained
+    far_depth: float = _DATA.far_depth  # detector: points this far are kept first, as trained
+    num_samples: int = 6  # detector: T, MC-dropout passes
+    num_false_positives: int = 4  # surrogate: false-positive slots per frame
+    neighbours: int = 32  # surrogate: k of the conditional bootstrap
+    position_std: float = 0.3  # ground_truth: m, isotropic centre std
+    extent_std: float = 0.1  # ground_truth: m, boundary std
+    association_radius: float = 2.5  # m, a detection takes the velocity of a true vehicle this close
+
+    def __post_init__(self):
+        check_fields(self, [
+            (self.mode in MODES, "mode", f"must be one of {MODES}"),
+            (self.num_obstacles > 0, "num_obstacles", "must be positive"),
+            (self.num_samples > 0, "num_samples", "must be positive"),
+            (self.num_false_positives >= 0, "num_false_positives", "must be >= 0"),
+            (self.neighbours > 0, "neighbours", "must be positive"),
+            (self.association_radius >= 0.0, "association_radius", "must be >= 0"),
+        ])  # fmt: skip
+
+
+def select_points(
+    key: jax.Array, points: jax.Array, valid: jax.Array, num: int, point_range: tuple[float, ...], far_depth: float
+) -> tuple[jax.Array, jax.Array]:
+    """``num`` points ``[num, 4]`` and their validity of a scan ``points [R, 4]``
+    (``valid [R]``), the jittable twin of ``dataset.sample_points`` after the range
+    crop: points inside ``point_range``, those at a 3D range of at least ``far_depth``
+    first (a random subset when there are more), then a random subset of the near
+    ones; invalid padding when fewer than ``num`` remain."""
+    lo, hi = jnp.asarray(point_range[:3]), jnp.asarray(point_range[3:])
+    inside = valid & jnp.all((points[:, :3] >= lo) & (points[:, :3] <= hi), -1)
+    far = jnp.linalg.norm(points[:, :3], axis=-1) >= far_depth
+    priority = jnp.where(inside, jax.random.uniform(key, valid.shape) + jnp.where(far, 2.0, 1.0), 0.0)
+    top, index = jax.lax.top_k(priority, num)
+    ok = top > 0.0
+    return jnp.where(ok[:, None], points[index], 0.0), ok
+
+
+def associated_velocity(centres: jax.Array, vehicles: Vehicles, radius: float) -> jax.Array:
+    """``[D, 2]`` world velocity of the nearest valid vehicle within ``radius`` of each
+    centre ``[D, 2]`` (world frame), zero where none is that close."""
+    gap = jnp.linalg.norm(centres[:, None, :] - vehicles.boxes[None, :, :2], axis=-1)  # [D, V]
+    gap = jnp.where(vehicles.valid[None, :], gap, jnp.inf)
+    nearest = jnp.argmin(gap, 1)
+    yaw, speed = vehicles.boxes[nearest, 6], vehicles.speed[nearest]
+    velocity = speed[:, None] * jnp.stack([jnp.cos(yaw), jnp.sin(yaw)], -1)
+    return jnp.where((jnp.min(gap, 1) <= radius)[:, None], velocity, 0.0)
+
+
+def belief_from_detections(
+    det: FrameDetections, ego_pose: jax.Array, vehicles: Vehicles, cfg: PerceptionConfig
+) -> ObstacleBelief:
+    """The beliefs of one frame's detections ``[D]`` (LiDAR frame, total variance of
+    Eq. 12): Eq. 13-15 in the world frame (``spatial_uncertainty`` with the sensor pose
+    ``ego_pose [3]``; its covariance already holds the extent terms, so
+    ``extent_std`` is zero), the mean box's nominal half extents, the car probability as
+    existence, entropy and mutual information, and the associated velocity; packed
+    nearest to the ego first into ``cfg.num_obstacles`` slots."""
+    su = spatial_uncertainty(det.box, det.total, ego_pose)
+    belief = ObstacleBelief(
+        centre=su.center,
+        half_extent=0.5 * det.box[:, 3:5],
+        yaw=su.yaw,
+        velocity=associated_velocity(su.center, vehicles, cfg.association_radius),
+        position_cov=su.cov,
+        extent_std=jnp.zeros_like(det.box[:, 3:5]),
+        existence=det.score,
+        entropy=det.entropy,
+        mutual_info=det.mutual_info,
+        valid=det.valid,
+    )
+    return pack_nearest(belief, cfg.num_obstacles, ego_pose[:2])
+
+
+def make_perceive(
+    cfg: PerceptionConfig, model: PointRCNN | None = None, surrogate: surrogate_lib.Surrogate | None = None
+) -> Callable[[jax.Array, Scenario], ObstacleBelief]:
+    """``perceive(key, scenario) -> ObstacleBelief`` of ``cfg.mode`` (module docstring)
+    for one scene; ``detector`` needs ``model``, ``surrogate`` needs ``surrogate``."""
+    if cfg.mode == "detector" and model is None:
+        raise ValueError("PerceptionConfig.mode='detector' needs a model (jaxav.checkpoint.load_model)")
+    if cfg.mode == "surrogate" and surrogate is None:
+        raise ValueError("PerceptionConfig.mode='surrogate' needs a fitted surrogate (jaxav.perception.surrogate.load)")
+
+    def ground_truth(key: jax.Array, scenario: Scenario) -> ObstacleBelief:
+        v = scenario.vehicles
+        return belief_from_boxes(v.boxes, v.speed, v.valid, cfg.num_obstacles, cfg.position_std, cfg.extent_std,
+                                 nearest_to=scenario.ego_state[:2])
+
+    graphdef, params = nnx.split(model) if model is not None else (None, None)
+
+    def detector(key: jax.Array, scenario: Scenario) -> ObstacleBelief:
+        k_scan, k_points, k_dropout = jax.random.split(key, 3)
+        scan = lidar.scan(k_scan, scenario, cfg.lidar)
+        points, valid = select_points(k_points, scan.points, scan.valid, model.cfg.num_points, cfg.point_range,
+                                      cfg.far_depth)
+        det = detect(nnx.merge(graphdef, params), points[None], valid[None], k_dropout, num_samples=cfg.num_samples)
+        frame = FrameDetections(box=det.box[0], score=det.score[0], total=det.total[0], entropy=det.entropy[0],
+                                mutual_info=det.mutual_info[0], valid=det.valid[0])
+        return belief_from_detections(frame, scenario.ego_state[:3], scenario.vehicles, cfg)
+
+    def from_surrogate(key: jax.Array, scenario: Scenario) -> ObstacleBelief:
+        v = scenario.vehicles
+        boxes = world_boxes_to_frame(v.boxes, scenario.ego_state[:3], cfg.lidar.mount_height)
+        frame = surrogate_lib.perceive(key, surrogate, boxes, v.valid, cfg.num_false_positives, cfg.neighbours)
+        return belief_from_detections(frame, scenario.ego_state[:3], v, cfg)
+
+    return {"detector": detector, "surrogate": from_surrogate, "ground_truth": ground_truth}[cfg.mode]

@@ -1,0 +1,86 @@
+"""Figures of the closed-loop evaluation (matplotlib; import only to draw): executed
+trajectories of the planners over the scene with the beliefs' uncertainty ellipses
+(the paper's Fig. 7), the judged risk along them, and the collision rate against
+``p_safe``."""
+
+from __future__ import annotations
+
+import pathlib
+
+import jax
+import matplotlib
+
+matplotlib.use("Agg")
+
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from jaxav.evaluation.closed_loop import Episodes  # noqa: E402
+from jaxav.planning import risk as risk_lib  # noqa: E402
+from jaxav.planning.config import PlannerConfig  # noqa: E402
+from jaxav.planning.plot import uncertainty_ellipse  # noqa: E402
+from jaxav.sim.scenario import Scenario  # noqa: E402
+from jaxav.viz import draw_boxes, plot_scenario, save_figure  # noqa: E402
+
+COLOURS = ("tab:red", "tab:orange", "tab:cyan", "tab:olive", "tab:pink")
+
+
+def save_trajectories(path: str | pathlib.Path, scenario: Scenario, episodes: dict[str, Episodes],
+                      judge: PlannerConfig, title: str = "", n_std: float = 2.0) -> pathlib.Path:
+    """One scene (unbatched ``scenario``) with each planner's executed trajectory
+    (``episodes[name]``, unbatched) and, for the first planner, the beliefs of its first
+    cycle: mean boxes with their ``n_std`` position ellipses (``S_j`` of ``judge``)."""
+    fig, ax = plt.subplots(figsize=(14, 4.5))
+    plot_scenario(ax, scenario)
+    first = next(iter(episodes.values()))
+    belief = jax.tree.map(lambda x: np.asarray(x)[0], first.beliefs)  # the first cycle's [K]
+    valid = np.asarray(belief.valid, bool)
+    boxes = np.asarray(belief.boxes())[valid]
+    draw_boxes(ax, boxes, "tab:green", "perceived (cycle 1)", lw=0.8)
+    cov = np.asarray(risk_lib.obstacle_covariance(belief, judge))[valid]
+    for centre, c in zip(np.asarray(belief.centre)[valid], cov):
+        ax.add_patch(uncertainty_ellipse(centre, c, n_std, fc="tab:green", alpha=0.25, ec="none"))
+    for (name, ep), colour in zip(episodes.items(), COLOURS):
+        n = int(np.sum(ep.executed)) + 1
+        xy = np.asarray(ep.ego)[:n, :2]
+        outcome = "collision" if bool(ep.collided) else ("goal" if bool(ep.reached) else "timeout")
+        ax.plot(xy[:, 0], xy[:, 1], color=colour, lw=1.8, label=f"{name} ({outcome})")
+        ax.plot(xy[-1, 0], xy[-1, 1], "o", color=colour, ms=4)
+    ax.legend(loc="upper right", fontsize=7, ncol=4)
+    ax.set_title(title or "executed trajectories")
+    return save_figure(fig, path)
+
+
+def save_risk(path: str | pathlib.Path, episodes: dict[str, Episodes], dt: float, p_safe: float) -> pathlib.Path:
+    """The judged waypoint risk (Eq. 22) along each planner's executed trajectory, with
+    the bound ``1 - p_safe``."""
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    for (name, ep), colour in zip(episodes.items(), COLOURS):
+        n = int(np.sum(ep.executed))
+        t = dt * np.arange(1, n + 1)
+        ax.semilogy(t, np.maximum(np.asarray(ep.risk)[:n], 1e-12), color=colour, label=name)
+    ax.axhline(1.0 - p_safe, color="k", ls="--", lw=1, label=f"1 - p_safe = {1 - p_safe:g}")
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("waypoint risk (Eq. 22)")
+    ax.set_ylim(1e-8, 2.0)
+    ax.legend(fontsize=8)
+    return save_figure(fig, path)
+
+
+def save_collision_vs_p_safe(path: str | pathlib.Path, results: dict[str, dict], planner: str) -> pathlib.Path:
+    """Measured collision rate (95% Wilson interval) of ``planner`` at each swept
+    ``p_safe`` (results labelled ``planner@p``), against the promised ``1 - p_safe``."""
+    rows = sorted((float(label.split("@")[1]), m) for label, m in results.items() if label.startswith(planner + "@"))
+    p = np.array([r[0] for r in rows])
+    rate = np.array([r[1]["collision_rate"]["value"] for r in rows])
+    lo = np.array([r[1]["collision_rate"]["lo"] for r in rows])
+    hi = np.array([r[1]["collision_rate"]["hi"] for r in rows])
+    fig, ax = plt.subplots(figsize=(5.5, 4))
+    ax.errorbar(1.0 - p, rate, yerr=[rate - lo, hi - rate], fmt="o-", capsize=3, label=f"{planner}: measured")
+    ax.plot(1.0 - p, 1.0 - p, "k--", lw=1, label="promised per waypoint: 1 - p_safe")
+    ax.set_xscale("log")
+    ax.set_xlim(0.5 * (1.0 - p.max()), 2.0 * (1.0 - p.min()))
+    ax.set_xlabel("1 - p_safe")
+    ax.set_ylabel("collision rate per episode")
+    ax.legend(fontsize=8)
+    return save_figure(fig, path)

@@ -1,0 +1,172 @@
+"""Batched closed-loop evaluation: planners x scenario sets x episodes, then the tables.
+
+``EvalConfig`` (``configs/eval/*.py``) names the planners, the scenario sets (the
+paper's t1-t4: traffic of increasing density, nearer blocking vehicles, more
+occlusion), the number of episodes and the perception. ``run(cfg, model_dir, out)``
+samples every set once (``fold_in(seed, set index)``), runs every planner on the same
+scenarios with the same episode keys (``closed_loop.make_rollout``, in chunks, with a
+progress bar), and optionally PU-RRT at several ``p_safe`` on one set. It returns the
+metrics ``results[set][planner] = metrics.summarize(...)`` and writes
+``table.md`` (Table I layout, and the beyond-paper columns with their 95% intervals),
+``results.json``, ``results.csv`` and the figures (``jaxav.evaluation.plots``).
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import pathlib
+import time
+
+import jax
+import numpy as np
+from tqdm import tqdm
+
+from jaxav import checkpoint
+from jaxav.config import ConfigError, check_fields
+from jaxav.evaluation import closed_loop, metrics
+from jaxav.evaluation.perception import make_perceive
+from jaxav.perception import surrogate as surrogate_lib
+from jaxav.planning.config import PlannerConfig
+from jaxav.sim.scenario import Scenario, ScenarioConfig, sample
+
+
+@dataclasses.dataclass(frozen=True)
+class ScenarioSet:
+    """A named scenario distribution."""
+
+    name: str
+    scenario: ScenarioConfig
+
+
+@dataclasses.dataclass(frozen=True)
+class EvalConfig:
+    """A closed-loop evaluation (hashable; frozen)."""
+
+    loop: closed_loop.ClosedLoopConfig = closed_loop.ClosedLoopConfig()  # its planner is replaced by each of `planners`
+    planners: tuple[PlannerConfig, ...] = (PlannerConfig(),)
+    sets: tuple[ScenarioSet, ...] = (ScenarioSet("default", ScenarioConfig()),)
+    episodes: int = 8  # per set and planner
+    chunk: int = 8  # episodes per compiled call (the progress bar's step); a multiple of devices x group_size
+    seed: int = 0
+    p_safe_sweep: tuple[float, ...] = ()  # PU-RRT (the first planner) again at each of these p_safe ...
+    p_safe_set: str = ""  # ... on this set (default: the last)
+    figure_set: str = ""  # the set whose first episode is drawn (default: the last)
+
+    def __post_init__(self):
+        names = [s.name for s in self.sets]
+        base = self.loop.env.scenario
+        check_fields(self, [
+            (len(self.planners) > 0, "planners", "must name at least one planner"),
+            (len(self.sets) > 0, "sets", "must name at least one scenario set"),
+            (len(set(names)) == len(names), "sets", f"names must be unique, got {names}"),
+            (len({p.name for p in self.planners}) == len(self.planners), "planners", "names must be unique"),
+            (self.episodes > 0 and self.chunk > 0, "episodes", "episodes and chunk must be positive"),
+            (self.episodes % self.chunk == 0, "episodes", f"must be a multiple of chunk={self.chunk}"),
+            (all(s.scenario.vehicle == base.vehicle and s.scenario.traffic == base.traffic for s in self.sets),
+             "sets", "every set must share loop.env.scenario's vehicle and traffic parameters"),
+            (all((s.scenario.max_vehicles, s.scenario.max_clutter) == (base.max_vehicles, base.max_clutter)
+                 for s in self.sets), "sets", "every set must share loop.env.scenario's max_vehicles and max_clutter"),
+            (not self.p_safe_set or self.p_safe_set in names, "p_safe_set", f"must be one of {names}"),
+            (not self.figure_set or self.figure_set in names, "figure_set", f"must be one of {names}"),
+            (all(0.0 < p < 1.0 for p in self.p_safe_sweep), "p_safe_sweep", "values must lie in (0, 1)"),
+        ])  # fmt: skip
+
+
+def load_perception_inputs(cfg: EvalConfig, model_dir: str | pathlib.Path | None):
+    """``(model, surrogate)`` that ``cfg.loop.perception.mode`` needs from the shipped
+    model directory (``checkpoint.save_model`` output holding ``surrogate.FILE_NAME``)."""
+    mode = cfg.loop.perception.mode
+    if mode == "ground_truth":
+        return None, None
+    if model_dir is None:
+        raise ConfigError(f"perception mode {mode!r} needs a model directory")
+    model_dir = pathlib.Path(model_dir)
+    if mode == "detector":
+        return checkpoint.load_model(model_dir), None
+    return None, surrogate_lib.load(model_dir / surrogate_lib.FILE_NAME)
+
+
+def sample_set(cfg: EvalConfig, index: int) -> tuple[jax.Array, Scenario]:
+    """Episode keys ``[episodes]`` and scenarios ``[episodes]`` of set ``index``."""
+    key = jax.random.fold_in(jax.random.key(cfg.seed), index)
+    k_scene, k_episode = jax.random.split(key)
+    scenario_cfg = cfg.sets[index].scenario
+    scenarios = jax.jit(jax.vmap(lambda k: sample(k, scenario_cfg)))(jax.random.split(k_scene, cfg.episodes))
+    return jax.random.split(k_episode, cfg.episodes), scenarios
+
+
+def _runs(cfg: EvalConfig) -> list[tuple[str, PlannerConfig, int]]:
+    """``(label, planner, set index)`` of every run: each planner on each set, then the
+    ``p_safe`` sweep of the first planner."""
+    runs = [(p.name, p, i) for i in range(len(cfg.sets)) for p in cfg.planners]
+    sweep_set = [s.name for s in cfg.sets].index(cfg.p_safe_set) if cfg.p_safe_set else len(cfg.sets) - 1
+    first = cfg.planners[0]
+    runs += [(f"{first.name}@{p}", dataclasses.replace(first, p_safe=p), sweep_set) for p in cfg.p_safe_sweep]
+    return runs
+
+
+def run(cfg: EvalConfig, model_dir: str | pathlib.Path | None, out: str | pathlib.Path,
+        progress: bool = True) -> dict:
+    """Runs the evaluation (module docstring) and writes its outputs under ``out``."""
+    out = pathlib.Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    model, surrogate = load_perception_inputs(cfg, model_dir)
+    perceive = make_perceive(cfg.loop.perception, model=model, surrogate=surrogate)
+    sets = [sample_set(cfg, i) for i in range(len(cfg.sets))]
+    runs = _runs(cfg)
+    results: dict[str, dict[str, dict]] = {}
+    figure_set = cfg.figure_set or cfg.sets[-1].name
+    drawn: dict[str, closed_loop.Episodes] = {}  # the first episode of figure_set, per planner
+    bar = tqdm(total=len(runs) * cfg.episodes, unit="episode", disable=not progress, desc="closed loop")
+    rollouts: dict[PlannerConfig, object] = {}
+    for label, planner, index in runs:
+        loop = dataclasses.replace(cfg.loop, planner=planner)
+        if planner not in rollouts:
+            rollouts[planner] = closed_loop.make_rollout(loop, perceive)
+        keys, scenarios = sets[index]
+        chunks, start = [], time.perf_counter()
+        for c in range(0, cfg.episodes, cfg.chunk):
+            part = jax.tree.map(lambda x: x[c:c + cfg.chunk], (keys, scenarios))
+            chunks.append(jax.tree.map(np.asarray, rollouts[planner](*part)))
+            bar.set_postfix_str(f"{cfg.sets[index].name} {label}")
+            bar.update(cfg.chunk)
+        wall = time.perf_counter() - start
+        ep = jax.tree.map(lambda *xs: np.concatenate(xs), *chunks)
+        name = cfg.sets[index].name
+        summary = metrics.summarize(ep, planner.p_safe, cfg.loop.env.dt)
+        cycles = int(np.sum(ep.status >= 0))
+        summary["cycle_time_s"] = {"value": wall / max(cycles, 1), "lo": np.nan, "hi": np.nan, "n": cycles}
+        results.setdefault(name, {})[label] = summary
+        if name == figure_set and label in {p.name for p in cfg.planners}:
+            drawn[label] = jax.tree.map(lambda x: x[0], ep)
+    bar.close()
+    write_outputs(cfg, results, out)
+    from jaxav.evaluation import plots  # matplotlib only when drawing
+
+    index = [s.name for s in cfg.sets].index(figure_set)
+    first = jax.tree.map(lambda x: x[0], sets[index][1])
+    plots.save_trajectories(out / "trajectories.png", first, drawn, cfg.loop.judge, title=f"set {figure_set}, episode 0")
+    plots.save_risk(out / "risk.png", drawn, cfg.loop.env.dt, cfg.planners[0].p_safe)
+    if cfg.p_safe_sweep:
+        sweep_set = cfg.p_safe_set or cfg.sets[-1].name
+        plots.save_collision_vs_p_safe(out / "collision_vs_p_safe.png", results[sweep_set], cfg.planners[0].name)
+    return results
+
+
+def write_outputs(cfg: EvalConfig, results: dict, out: pathlib.Path) -> None:
+    """``table.md``, ``results.json`` and ``results.csv`` of ``results``."""
+    table = "## Table I (paper layout)\n\n" + metrics.format_table(results) + "\n\n"
+    table += "## Beyond the paper (95% intervals)\n\n" + metrics.format_table(results, metrics.BEYOND_COLUMNS, True)
+    table += "\n"
+    (out / "table.md").write_text(table)
+    record = {"config": checkpoint.config_to_dict(cfg), "results": results}
+    (out / "results.json").write_text(json.dumps(record, indent=2, default=float) + "\n")
+    with open(out / "results.csv", "w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(["set", "planner", "metric", "value", "lo", "hi", "n"])
+        for set_name, planners in results.items():
+            for planner, summary in planners.items():
+                for metric, m in summary.items():
+                    writer.writerow([set_name, planner, metric, m["value"], m["lo"], m["hi"], m["n"]])

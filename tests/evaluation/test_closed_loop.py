@@ -1,0 +1,164 @@
+"""The closed loop end to end on a few short episodes (surrogate perception with the
+three planners, the detector with PU-RRT), the tracking controller, the perception
+plumbing against NumPy, and the Table I metrics on hand-made episodes."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from flax import nnx
+from scipy import stats
+
+from jaxav.config import load_config
+from jaxav.evaluation import closed_loop as cl
+from jaxav.evaluation import metrics as M
+from jaxav.evaluation.perception import PerceptionConfig, belief_from_detections, make_perceive, select_points
+from jaxav.perception import surrogate as S
+from jaxav.perception.metrics import FrameDetections
+from jaxav.perception.model import PointRCNN
+from jaxav.perception.uncertainty import spatial_uncertainty
+from jaxav.planning.types import Path, PlanResult
+from jaxav.sim import env
+from jaxav.sim.scenario import ScenarioConfig, sample
+from tests.perception.test_surrogate import BEV_RANGE, _synthetic_frame
+
+SMALL = dict(max_iterations=40, max_nodes=800, max_path_len=128)
+PLANNERS = [dataclasses.replace(load_config(f"configs/planner/{n}.py"), **SMALL) for n in ("pu_rrt", "cc_rrt", "cl_rrt")]
+ENV = env.EnvConfig(max_steps=20)
+
+
+@pytest.fixture(scope="module")
+def scenes():
+    keys = jax.random.split(jax.random.key(3), 2)
+    return keys, jax.vmap(lambda k: sample(k, ScenarioConfig()))(jax.random.split(jax.random.key(4), 2))
+
+
+@pytest.fixture(scope="module")
+def surrogate():
+    rng = np.random.default_rng(2)
+    return S.fit([_synthetic_frame(rng) for _ in range(100)], BEV_RANGE)
+
+
+def _check_episodes(ep: cl.Episodes, cfg: cl.ClosedLoopConfig):
+    b, s = ep.executed.shape
+    assert s == cfg.num_cycles * cfg.replan_every and ep.ego.shape == (b, s + 1, 4)
+    steps = np.asarray(ep.steps)
+    np.testing.assert_array_equal(np.asarray(ep.executed).sum(1), steps)
+    assert np.all(np.isfinite(np.asarray(ep.ego))) and np.all(np.asarray(ep.risk) >= 0.0)
+    # The executed prefix moves, the frozen rest repeats the last state.
+    for i in range(b):
+        assert np.all(np.asarray(ep.ego)[i, steps[i] + 1:] == np.asarray(ep.ego)[i, steps[i]])
+    planned = np.asarray(ep.status) >= 0
+    assert planned[:, 0].all() and np.all(np.asarray(ep.status)[planned] <= PlanResult.INVALID_INPUT)
+
+
+@pytest.mark.parametrize("planner", PLANNERS, ids=lambda p: p.name)
+def test_surrogate_closed_loop_runs_each_planner(planner, scenes, surrogate):
+    cfg = cl.ClosedLoopConfig(env=ENV, planner=planner, perception=PerceptionConfig(mode="surrogate"))
+    ep = cl.make_rollout(cfg, make_perceive(cfg.perception, surrogate=surrogate))(*scenes)
+    _check_episodes(ep, cfg)
+    summary = M.summarize(ep, planner.p_safe, ENV.dt)
+    assert 0.0 <= summary["succ_3"]["value"] <= summary["succ_2"]["value"] <= summary["succ_1"]["value"] <= 1.0
+
+
+def test_detector_closed_loop_runs(scenes):
+    model_cfg = load_config("configs/detector/tiny.py")
+    model = PointRCNN(model_cfg, rngs=nnx.Rngs(0))
+    perception = PerceptionConfig(mode="detector", num_samples=2)
+    cfg = cl.ClosedLoopConfig(env=dataclasses.replace(ENV, max_steps=10), planner=PLANNERS[0], perception=perception)
+    ep = cl.make_rollout(cfg, make_perceive(perception, model=model))(*scenes)
+    _check_episodes(ep, cfg)
+
+
+def test_tracker_follows_a_straight_path_and_stops_at_the_end_of_a_fallback_path():
+    cfg = cl.ClosedLoopConfig(env=env.EnvConfig(motion_noise=((1e-9, 0, 0), (0, 1e-9, 0), (0, 0, 1e-9))))
+    n = 40
+    states = jnp.stack([2.0 + 0.8 * jnp.arange(n), jnp.full(n, 5.4), jnp.zeros(n), jnp.full(n, 8.0)], -1)
+    path = Path.empty(cfg.planner.max_path_len)
+    path = path.replace(states=path.states.at[:n].set(states), valid=jnp.arange(path.valid.shape[0]) < n)
+    ego = jnp.array([0.0, 5.0, 0.05, 8.0])  # 0.4 m to the right, yawed a little
+    for stop in (False, True):
+        x, errors, xs = ego, cl.track(ego, path, jnp.asarray(stop), jnp.zeros(2), cfg)[1], []
+        for _ in range(60):
+            u, errors = cl.track(x, path, jnp.asarray(stop), errors, cfg)
+            x = env.dynamics.step(x, u, 0.1, cfg.planner.vehicle)
+            xs.append(np.asarray(x))
+        xs = np.array(xs)
+        assert abs(xs[25, 1] - 5.4) < 0.1  # converged onto the path
+        if stop:  # brakes ahead of the end and comes to rest near it
+            assert xs[25, 3] < 7.0 and xs[-1, 3] < 0.05 and abs(xs[-1, 0] - float(states[-1, 0])) < 1.5
+        else:  # keeps the path's speed up to its end (then stops: the end of a goal path is the goal)
+            assert xs[25, 3] > 7.5 and xs[-1, 3] < 1.0
+
+
+def test_select_points_keeps_far_points_first_inside_the_range():
+    rng = np.random.default_rng(0)
+    pts = np.concatenate([rng.uniform([-5, -30, -2], [70, 30, 0.5], (600, 3)), rng.uniform(0, 1, (600, 1))], 1)
+    valid = rng.uniform(size=600) < 0.8
+    rnge, far = (0.0, -20.0, -3.0, 60.0, 20.0, 1.0), 40.0
+    out, ok = select_points(jax.random.key(0), jnp.asarray(pts, jnp.float32), jnp.asarray(valid), 128, rnge, far)
+    out, ok = np.asarray(out), np.asarray(ok)
+    inside = valid & np.all((pts[:, :3] >= rnge[:3]) & (pts[:, :3] <= rnge[3:]), 1)
+    n_far = int(np.sum(inside & (np.linalg.norm(pts[:, :3], axis=1) >= far)))
+    assert ok.sum() == min(128, inside.sum())
+    chosen = {tuple(np.round(p, 4)) for p in out[ok]}
+    assert chosen <= {tuple(np.round(p, 4)) for p in pts[inside]}
+    assert np.sum(np.linalg.norm(out[ok, :3], axis=1) >= far) == min(n_far, 128)
+
+
+def test_belief_from_detections_is_eq_13_15_in_the_world_with_associated_velocity():
+    sc = sample(jax.random.key(5), ScenarioConfig())
+    v = sc.vehicles
+    idx = int(np.flatnonzero(np.asarray(v.valid))[0])
+    ego_pose = jnp.array([1.0, 2.0, 0.3])
+    box_world = v.boxes[idx]
+    c, s = np.cos(-0.3), np.sin(-0.3)
+    d = np.asarray(box_world[:2]) - [1.0, 2.0]
+    box_lidar = np.array([c * d[0] - s * d[1], s * d[0] + c * d[1], 0.0, 4.0, 1.7, 1.5, float(box_world[6]) - 0.3])
+    det = FrameDetections(box=jnp.asarray([box_lidar, [5.0, 30.0, 0, 4, 1.7, 1.5, 0]], jnp.float32),
+                          score=jnp.array([0.9, 0.4]), total=jnp.full((2, 7), 0.04), entropy=jnp.array([0.1, 0.6]),
+                          mutual_info=jnp.array([0.01, 0.2]), valid=jnp.array([True, True]))
+    belief = belief_from_detections(det, ego_pose, v, PerceptionConfig(num_obstacles=4))
+    su = spatial_uncertainty(det.box, det.total, ego_pose)
+    first = int(np.argmin(np.linalg.norm(np.asarray(su.center) - [1.0, 2.0], axis=1)))
+    np.testing.assert_allclose(belief.centre[0], su.center[first], atol=1e-5)
+    np.testing.assert_allclose(belief.position_cov[0], su.cov[first], atol=1e-6)
+    assert np.asarray(belief.valid).tolist() == [True, True, False, False]
+    i = int(np.argmin(np.linalg.norm(np.asarray(belief.centre[:2]) - np.asarray(box_world[:2]), axis=1)))
+    yaw = float(box_world[6])
+    np.testing.assert_allclose(belief.velocity[i], float(v.speed[idx]) * np.array([np.cos(yaw), np.sin(yaw)]),
+                               atol=1e-5)
+    np.testing.assert_allclose(belief.velocity[1 - i], 0.0)  # the phantom 30 m to the side stands still
+
+
+def _episodes(collided, reached, risk, executed, distance):
+    b, s = np.asarray(risk).shape
+    zeros = np.zeros((b, 1))
+    return cl.Episodes(
+        ego=np.zeros((b, s + 1, 4)), executed=np.asarray(executed), risk=np.asarray(risk, float),
+        clearance=np.ones((b, s)), collided=np.asarray(collided), reached=np.asarray(reached),
+        off_road=np.zeros(b, bool), steps=np.asarray(executed).sum(1), distance_travelled=np.asarray(distance, float),
+        goal=np.zeros((b, 2)), start_clearance=np.full(b, 2.0), status=np.zeros((b, 1), int),
+        reused=np.zeros((b, 1), bool), iterations=zeros, beliefs=None,
+    )
+
+
+def test_table_metrics_on_hand_made_episodes():
+    executed = np.array([[1, 1, 1, 0], [1, 1, 1, 1], [1, 1, 0, 0], [1, 1, 1, 1]], bool)
+    risk = np.array([[1e-3, 2e-3, 3e-3, 9.0], [0.0, 0.02, 0.0, 0.0], [0.5, 0.5, 9.0, 9.0], [0.0, 0.0, 0.0, 0.004]])
+    ep = _episodes([False, False, True, False], [True, True, False, False], risk, executed, [10.0, 20.0, 5.0, 7.0])
+    m = M.summarize(ep, p_safe=0.99, dt=0.1)
+    assert m["succ_1"]["value"] == 0.75 and m["succ_2"]["value"] == 0.5 and m["succ_3"]["value"] == 0.25
+    np.testing.assert_allclose(m["risk_max"]["value"], np.mean([3e-3, 0.02, 0.5, 0.004]))
+    np.testing.assert_allclose(m["risk_avg"]["value"], np.mean([2e-3, 0.005, 0.5, 0.001]))
+    assert m["n_waypoints"]["value"] == 3.5 and m["length"]["value"] == 15.0  # over the succ_2 trials
+    assert m["collision_rate"]["value"] == 0.25 and m["collision_bound"]["value"] == pytest.approx(0.01)
+    assert m["min_clearance"]["value"] == 1.0
+
+
+@pytest.mark.parametrize("k,n", [(0, 10), (3, 10), (50, 400), (400, 400)])
+def test_wilson_interval_matches_scipy(k, n):
+    want = stats.binomtest(k, n).proportion_ci(0.95, method="wilson")
+    np.testing.assert_allclose(M.wilson_interval(k, n), (want.low, want.high), atol=1e-9)
