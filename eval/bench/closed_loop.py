@@ -1,0 +1,124 @@
+"""Closed-loop rollout: episodes per second at several batch sizes, vmapped groups against the sequential map.
+
+Episodes: ``ClosedLoopConfig`` defaults (120 steps of 0.1 s, a replan every 10 steps)
+on the default scenario distribution (``sweep.sample_set``), the planner of
+``--planner`` in the loop and ``--perception`` beliefs; ``surrogate`` loads
+``--surrogate`` and falls back to ``ground_truth`` (said in the JSON) when that file
+does not exist. Each rollout is compiled ahead of time (``lower().compile()``, the
+compile time) and then timed (``common.time_call``, the run time), so compilation
+never enters the throughput. The baseline in the same run: at the comparison batch,
+the fully vmapped rollout (``group_size = B``, all episodes in lock-step) against the
+default sequential map (``group_size = 1``, one episode at a time).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import pathlib
+import time
+from typing import Any
+
+import jax
+import numpy as np
+
+from eval.bench.common import time_call
+from jaxav.config import load_config
+from jaxav.evaluation import closed_loop, sweep
+from jaxav.evaluation.perception import PerceptionConfig, make_perceive
+from jaxav.perception import surrogate as surrogate_lib
+from jaxav.planning.config import PlannerConfig
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--batches", type=int, nargs="+", default=[1, 64, 1024], help="batch sizes timed (map)")
+    parser.add_argument("--compare-batch", type=int, default=None,
+                        help="batch of the vmap-vs-map comparison (default: 64, or the largest --batches if smaller)")
+    parser.add_argument("--perception", choices=("surrogate", "ground_truth"), default="surrogate")
+    parser.add_argument("--surrogate", default="checkpoints/cpu/surrogate.npz", help="fitted surrogate file")
+    parser.add_argument("--planner", default="configs/planner/pu_rrt.py", help="planner configuration file")
+    parser.add_argument("--repeats", type=int, default=1, help="timed runs per measurement (median counts)")
+    parser.add_argument("--seed", type=int, default=0)
+
+
+def _perception(args: argparse.Namespace) -> tuple[PerceptionConfig, surrogate_lib.Surrogate | None, dict]:
+    """The perception config, the surrogate it needs, and what the JSON says of them."""
+    path = pathlib.Path(args.surrogate)
+    if args.perception == "surrogate" and path.is_file():
+        return PerceptionConfig(mode="surrogate"), surrogate_lib.load(path), {"mode": "surrogate", "file": str(path)}
+    info = {"mode": "ground_truth"}
+    if args.perception == "surrogate":
+        info["fallback"] = f"--surrogate {path} not found: ground-truth perception instead"
+    return PerceptionConfig(mode="ground_truth"), None, info
+
+
+def _measure(loop: closed_loop.ClosedLoopConfig, perceive: closed_loop.Perceive, batch: int, seed: int,
+             repeats: int) -> dict[str, Any]:
+    """Compile time, run time and outcome of one rollout of ``batch`` episodes."""
+    keys, scenarios = sweep.sample_set(sweep.EvalConfig(loop=loop, episodes=batch, chunk=batch, seed=seed), 0)
+    rollout = closed_loop.make_rollout(loop, perceive)
+    t0 = time.perf_counter()
+    compiled = jax.jit(rollout).lower(keys, scenarios).compile()
+    compile_s = time.perf_counter() - t0
+    last = {}
+
+    def call() -> None:
+        last["episodes"] = jax.block_until_ready(compiled(keys, scenarios))
+
+    run_s = time_call(call, repeats=repeats, warmup=0)["median_ms"] / 1e3
+    episodes = last["episodes"]
+    return {
+        "group_size": loop.group_size,
+        "compile_s": compile_s,
+        "run_s": run_s,
+        "episodes_per_s": batch / run_s,
+        "steps_per_s": float(np.sum(episodes.steps)) / run_s,
+        "reached_fraction": float(np.mean(episodes.reached)),
+        "collided_fraction": float(np.mean(episodes.collided)),
+        "mean_steps": float(np.mean(episodes.steps)),
+        "mean_planning_cycles": float(np.mean(np.sum(np.asarray(episodes.status) >= 0, -1))),
+    }
+
+
+def run(args: argparse.Namespace) -> dict[str, Any]:
+    compare = min(64, max(args.batches)) if args.compare_batch is None else args.compare_batch
+    for flag, value in [("--batches", b) for b in args.batches] + [("--compare-batch", compare),
+                                                                     ("--repeats", args.repeats)]:
+        if value < 1:
+            raise ValueError(f"{flag} {value}: must be positive")
+    planner = load_config(args.planner)
+    if not isinstance(planner, PlannerConfig):
+        raise ValueError(f"--planner {args.planner}: get_config() returned a {type(planner).__name__}, "
+                         "not a PlannerConfig")
+    perception, surrogate, perception_info = _perception(args)
+    perceive = make_perceive(perception, surrogate=surrogate)
+    loop = closed_loop.ClosedLoopConfig(perception=perception, planner=planner)
+    load_before = os.getloadavg()[0]
+
+    measured: dict[tuple[int, int], dict[str, Any]] = {}
+
+    def measure(batch: int, group_size: int) -> dict[str, Any]:
+        if (batch, group_size) not in measured:
+            grouped = dataclasses.replace(loop, group_size=group_size)
+            measured[(batch, group_size)] = _measure(grouped, perceive, batch, args.seed, args.repeats)
+        return measured[(batch, group_size)]
+
+    batches = {str(b): measure(b, 1) for b in args.batches}
+    sequential, vmapped = measure(compare, 1), measure(compare, compare)
+    return {
+        "planner": planner.name,
+        "perception": perception_info,
+        "episode": {"max_steps": loop.env.max_steps, "dt": loop.env.dt, "replan_every": loop.replan_every,
+                    "planning_cycles": loop.num_cycles, "devices": len(jax.devices())},
+        "scenario": "default ScenarioConfig (sweep.sample_set)",
+        "timing": f"compiled ahead of time; run time the median of {args.repeats} call(s)",
+        "load_average_before_after": [load_before, os.getloadavg()[0]],
+        "batches": batches,
+        "comparison": {
+            "batch": compare,
+            "map (group_size=1)": sequential,
+            f"vmap (group_size={compare})": vmapped,
+            "vmap_speedup": vmapped["episodes_per_s"] / sequential["episodes_per_s"],
+        },
+    }
