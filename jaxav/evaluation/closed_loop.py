@@ -118,6 +118,7 @@ def track(ego: jax.Array, path: Path, stop_at_end: jax.Array, prev_errors: jax.A
     v_ref = jnp.where((path.length > 0) & (nearest < last), path.states[jnp.minimum(nearest + 1, last), 3], 0.0)
     step = jnp.sqrt(jnp.sum(jnp.diff(path.states[:, :2], axis=0) ** 2, -1))  # [P - 1]
     ahead = jnp.sum(jnp.where((jnp.arange(step.shape[0]) >= nearest) & (jnp.arange(step.shape[0]) < last), step, 0.0))
+    ahead = jnp.maximum(ahead - ego[3] / p.speed_gain, 0.0)  # less the distance the speed loop's lag covers
     v_ref = jnp.where(stop_at_end, jnp.minimum(v_ref, jnp.sqrt(2.0 * cfg.stopping_decel * ahead)), v_ref)
     errors = tracking_errors(ego, target)
     rate = wrap_angle(errors[0] - prev_errors[0]) / p.dt

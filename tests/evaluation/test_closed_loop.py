@@ -88,9 +88,9 @@ def test_tracker_follows_a_straight_path_and_stops_at_the_end_of_a_fallback_path
         xs = np.array(xs)
         assert abs(xs[25, 1] - 5.4) < 0.1  # converged onto the path
         if stop:  # brakes ahead of the end and comes to rest near it
-            assert xs[25, 3] < 7.0 and xs[-1, 3] < 0.05 and abs(xs[-1, 0] - float(states[-1, 0])) < 1.5
+            assert xs[35, 3] < 6.5 and xs[-1, 3] < 0.5 and abs(xs[-1, 0] - float(states[-1, 0])) < 0.5
         else:  # keeps the path's speed up to its end (then stops: the end of a goal path is the goal)
-            assert xs[25, 3] > 7.5 and xs[-1, 3] < 1.0
+            assert xs[35, 3] > 7.5 and xs[-1, 3] < 1.0
 
 
 def test_select_points_keeps_far_points_first_inside_the_range():
