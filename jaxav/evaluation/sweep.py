@@ -8,7 +8,10 @@ scenarios with the same episode keys (``closed_loop.make_rollout``, in chunks, w
 progress bar), and optionally PU-RRT at several ``p_safe`` on one set. It returns the
 metrics ``results[set][planner] = metrics.summarize(...)`` and writes
 ``table.md`` (Table I layout, and the beyond-paper columns with their 95% intervals),
-``results.json``, ``results.csv`` and the figures (``jaxav.evaluation.plots``).
+``results.json``, ``results.csv`` and the figures (``jaxav.evaluation.plots``). Each
+summary also holds ``cycle_time_s``: the wall-clock time of the run per planned cycle
+(perception, planning and execution; the first run of each planner includes its
+compilation).
 """
 
 from __future__ import annotations

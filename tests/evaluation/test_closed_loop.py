@@ -96,9 +96,10 @@ def test_tracker_follows_a_straight_path_and_stops_at_the_end_of_a_fallback_path
 def test_select_points_keeps_far_points_first_inside_the_range():
     rng = np.random.default_rng(0)
     pts = np.concatenate([rng.uniform([-5, -30, -2], [70, 30, 0.5], (600, 3)), rng.uniform(0, 1, (600, 1))], 1)
+    pts = pts.astype(np.float32)
     valid = rng.uniform(size=600) < 0.8
     rnge, far = (0.0, -20.0, -3.0, 60.0, 20.0, 1.0), 40.0
-    out, ok = select_points(jax.random.key(0), jnp.asarray(pts, jnp.float32), jnp.asarray(valid), 128, rnge, far)
+    out, ok = select_points(jax.random.key(0), jnp.asarray(pts), jnp.asarray(valid), 128, rnge, far)
     out, ok = np.asarray(out), np.asarray(ok)
     inside = valid & np.all((pts[:, :3] >= rnge[:3]) & (pts[:, :3] <= rnge[3:]), 1)
     n_far = int(np.sum(inside & (np.linalg.norm(pts[:, :3], axis=1) >= far)))
