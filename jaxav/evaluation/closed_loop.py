@@ -109,8 +109,7 @@ def track(ego: jax.Array, path: Path, stop_at_end: jax.Array, prev_errors: jax.A
     errors of the previous step (the D term); pass this step's own on a first step."""
     p = cfg.planner
     last = jnp.maximum(path.length - 1, 0)
-    distance = jnp.where(path.valid, jnp.sum((path.states[:, :2] - ego[:2]) ** 2, -1), jnp.inf)
-    nearest = jnp.argmin(distance)
+    nearest = path.nearest(ego[:2])
     end = path.states[last]
     beyond = jnp.maximum(nearest + cfg.lookahead - last, 0) * p.dt * jnp.maximum(end[3], p.min_speed)
     target = jnp.where(beyond > 0, end[:2] + beyond * jnp.stack([jnp.cos(end[2]), jnp.sin(end[2])]),
@@ -142,12 +141,12 @@ def problem_of(state: env.EnvState, belief: ObstacleBelief, cfg: ClosedLoopConfi
     )
 
 
-def judged_risk(ego: jax.Array, cov: jax.Array, time: jax.Array, half: jax.Array, belief: ObstacleBelief,
-                judge: PlannerConfig) -> jax.Array:
-    """``[]`` Eq. 22 at the executed pose ``ego [4]`` with pose covariance ``cov``,
-    ``time`` s after the beliefs were formed, under ``judge``'s uncertainty model."""
+def make_judge(belief: ObstacleBelief, judge: PlannerConfig) -> Callable[..., jax.Array]:
+    """``risk(ego [4], cov [3, 3], time, half [2]) -> []``: Eq. 22 at an executed pose with pose
+    covariance ``cov`` and ego half extents ``half``, ``time`` s after ``belief`` was formed, under ``judge``'s
+    uncertainty model (its kept obstacles and ``S_j``, computed once per belief)."""
     keep, s_j = risk_lib.kept_obstacles(belief, judge), risk_lib.obstacle_covariance(belief, judge)
-    return risk_lib.pose_checks(ego[:3], cov, time, half, belief, s_j, keep)[0]
+    return lambda ego, cov, time, half: risk_lib.pose_checks(ego[:3], cov, time, half, belief, s_j, keep)[0]
 
 
 def make_episode(cfg: ClosedLoopConfig, perceive: Perceive) -> Callable[[jax.Array, Scenario], Episodes]:
@@ -158,15 +157,16 @@ def make_episode(cfg: ClosedLoopConfig, perceive: Perceive) -> Callable[[jax.Arr
 
     def execute(state: env.EnvState, path: Path, stop_at_end: jax.Array, belief: ObstacleBelief):
         half = 0.5 * state.scenario.ego_size[:2]
+        judged_risk = make_judge(belief, cfg.judge)
 
         def one(carry, k):
             state, errors = carry
             control, errors = track(state.scenario.ego_state, path, stop_at_end, errors, cfg)
             nxt = env.step(state, control, cfg.env)
             ego = nxt.scenario.ego_state
-            index = jnp.argmin(jnp.where(path.valid, jnp.sum((path.states[:, :2] - ego[:2]) ** 2, -1), jnp.inf))
-            cov = jnp.where(path.length > 0, path.covs[index], jnp.asarray(cfg.planner.initial_cov, jnp.float32))
-            r = judged_risk(ego, cov, (k + 1) * cfg.env.dt, half, belief, cfg.judge)
+            cov = jnp.where(path.length > 0, path.covs[path.nearest(ego[:2])],
+                            jnp.asarray(cfg.planner.initial_cov, jnp.float32))
+            r = judged_risk(ego, cov, (k + 1) * cfg.env.dt, half)
             row = (ego, ~state.done, jnp.where(state.done, 0.0, r), nxt.clearance)
             return (nxt, errors), row
 

@@ -6,7 +6,7 @@ planner on one scenario set, with the waypoints being the executed ego states:
 - ``succ_1``: every waypoint collision-free against the ground truth;
 - ``succ_2``: ``succ_1`` and the ego ends within the goal radius;
 - ``succ_3``: ``succ_2`` and the largest waypoint risk, judged with the perception
-  uncertainty (``closed_loop.judged_risk``), stays below ``1 - p_safe``;
+  uncertainty (``closed_loop.make_judge``), stays below ``1 - p_safe``;
 - ``risk_max`` / ``risk_avg``: the mean over trials of the largest / mean waypoint risk;
 - ``n_waypoints`` and ``length`` (m): means over the ``succ_2`` trials.
 

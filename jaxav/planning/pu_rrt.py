@@ -287,8 +287,7 @@ def check_path(path: Path, problem: Problem, cfg: PlannerConfig) -> tuple[jax.Ar
 def remaining_path(path: Path, position: jax.Array) -> Path:
     """The part of ``path`` from its waypoint nearest to ``position [2]`` on, moved to
     the front and re-timed to start at 0 (the previous reference, seen from now)."""
-    distance = jnp.where(path.valid, jnp.sum((path.states[:, :2] - position) ** 2, -1), jnp.inf)
-    first = jnp.argmin(distance)
+    first = path.nearest(position)
     index = jnp.minimum(first + jnp.arange(path.valid.shape[0]), path.valid.shape[0] - 1)
     valid = path.valid[index] & (first + jnp.arange(path.valid.shape[0]) < path.valid.shape[0])
     tail = jax.tree.map(lambda x: x[index], path).replace(valid=valid)

@@ -73,6 +73,10 @@ class Path:
     def length(self) -> jax.Array:
         return jnp.sum(self.valid, -1)
 
+    def nearest(self, position: jax.Array) -> jax.Array:
+        """``[]`` int: index of the valid waypoint nearest to ``position [2]`` (0 without any)."""
+        return jnp.argmin(jnp.where(self.valid, jnp.sum((self.states[:, :2] - position) ** 2, -1), jnp.inf))
+
     @classmethod
     def empty(cls, max_len: int) -> "Path":
         """A path without waypoints (e.g. the "previous path" of a first replanning cycle)."""
