@@ -14,6 +14,12 @@ scene, in one of three modes:
   for the network on a CPU.
 - ``ground_truth``: the true boxes with a fixed isotropic uncertainty (tests, oracle).
 
+The detector was trained on the front half of the 360-degree scan (KITTI's crop, 0-70 m
+ahead). With ``PerceptionConfig.surround`` (the default) it also runs on the rear half,
+turned by pi to face forward (``VIEW_YAWS``): two views in one batched call, each
+keeping the detections whose centre lies in its own half, so vehicles behind and
+beside the ego are perceived too. The surrogate draws the two views alike.
+
 The detector sees one frame and reports no velocity. The planner needs one, so each
 detection takes the velocity of the nearest true vehicle within ``association_radius``
 (a perfect tracker), and zero when there is none (false positives stand still).
@@ -22,6 +28,7 @@ detection takes the velocity of the nearest true vehicle within ``association_ra
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Callable
 
 import jax
@@ -30,7 +37,7 @@ from flax import nnx
 
 from jaxav.config import check_fields
 from jaxav.data.dataset import DataConfig
-from jaxav.geometry import world_boxes_to_frame
+from jaxav.geometry import rotation_2d, world_boxes_to_frame
 from jaxav.perception import surrogate as surrogate_lib
 from jaxav.perception.metrics import FrameDetections
 from jaxav.perception.model import PointRCNN, detect
@@ -42,6 +49,7 @@ from jaxav.sim.scenario import Scenario
 from jaxav.sim.traffic import Vehicles
 
 MODES = ("detector", "surrogate", "ground_truth")
+VIEW_YAWS = (0.0, math.pi)  # rad, sensor views relative to the ego heading: the front half, the rear half
 _DATA = DataConfig()
 
 
@@ -50,6 +58,7 @@ class PerceptionConfig:
     """How the planner's beliefs are made (hashable: a jit static argument)."""
 
     mode: str = "surrogate"  # one of MODES
+    surround: bool = True  # detector and surrogate: the rear view too (VIEW_YAWS), else the front view only
     num_obstacles: int = 16  # K, belief slots handed to the planner (nearest first)
     lidar: lidar.LidarConfig = lidar.LidarConfig.hdl64()  # detector: the sensor
     point_range: tuple[float, float, float, float, float, float] = _DATA.point_range  # detector: as trained
@@ -89,6 +98,19 @@ def select_points(
     return jnp.where(ok[:, None], points[index], 0.0), ok
 
 
+def view_poses(ego_pose: jax.Array, cfg: PerceptionConfig) -> jax.Array:
+    """``[S, 3]`` world poses of the sensor views (``VIEW_YAWS``; the front one only
+    without ``cfg.surround``) of the ego at ``ego_pose [3]``."""
+    yaws = jnp.asarray(VIEW_YAWS[: 1 + cfg.surround])
+    return jnp.concatenate([jnp.broadcast_to(ego_pose[:2], (yaws.shape[0], 2)), ego_pose[2] + yaws[:, None]], -1)
+
+
+def view_points(points: jax.Array, view_yaw: float) -> jax.Array:
+    """Scan points ``[R, 4]`` (LiDAR frame) in the frame of the view ``view_yaw`` rad
+    from the ego heading (``VIEW_YAWS``)."""
+    return points.at[:, :2].set(points[:, :2] @ rotation_2d(jnp.asarray(view_yaw, points.dtype)))
+
+
 def associated_velocity(centres: jax.Array, vehicles: Vehicles, radius: float) -> jax.Array:
     """``[D, 2]`` world velocity of the nearest valid vehicle within ``radius`` of each
     centre ``[D, 2]`` (world frame), zero where none is that close."""
@@ -103,24 +125,32 @@ def associated_velocity(centres: jax.Array, vehicles: Vehicles, radius: float) -
 def belief_from_detections(
     det: FrameDetections, ego_pose: jax.Array, vehicles: Vehicles, cfg: PerceptionConfig
 ) -> ObstacleBelief:
-    """The beliefs of one frame's detections ``[D]`` (LiDAR frame, total variance of
-    Eq. 12): Eq. 13-15 in the world frame (``spatial_uncertainty`` with the sensor pose
-    ``ego_pose [3]``; its covariance already holds the extent terms, so
-    ``extent_std`` is zero), the mean box's nominal half extents, the car probability as
-    existence, entropy and mutual information, and the associated velocity; packed
-    nearest to the ego first into ``cfg.num_obstacles`` slots."""
-    su = spatial_uncertainty(det.box, det.total, ego_pose)
+    """The beliefs of the detections ``[S, D]`` of the sensor views ``view_poses(ego_pose,
+    cfg)`` (each view's LiDAR frame, total variance of Eq. 12): Eq. 13-15 in the world
+    frame (``spatial_uncertainty`` with the view's pose; its covariance already holds
+    the extent terms, so ``extent_std`` is zero), the mean box's nominal half extents,
+    the car probability as existence, entropy and mutual information, and the
+    associated velocity. A view keeps the detections whose centre lies in its own half
+    (ahead of the sensor in its frame). All views are packed nearest to the ego first
+    into ``cfg.num_obstacles`` slots."""
+    poses = view_poses(ego_pose, cfg)
+    if det.box.shape[0] != poses.shape[0]:
+        raise ValueError(f"detections of {det.box.shape[0]} views, expected {poses.shape[0]} "
+                         f"(PerceptionConfig.surround={cfg.surround})")
+    su = jax.vmap(spatial_uncertainty)(det.box, det.total, poses)
+    flat = lambda x: x.reshape((-1,) + x.shape[2:])  # [S, D, ...] -> [S * D, ...]
+    centre = flat(su.center)
     belief = ObstacleBelief(
-        centre=su.center,
-        half_extent=0.5 * det.box[:, 3:5],
-        yaw=su.yaw,
-        velocity=associated_velocity(su.center, vehicles, cfg.association_radius),
-        position_cov=su.cov,
-        extent_std=jnp.zeros_like(det.box[:, 3:5]),
-        existence=det.score,
-        entropy=det.entropy,
-        mutual_info=det.mutual_info,
-        valid=det.valid,
+        centre=centre,
+        half_extent=flat(0.5 * det.box[..., 3:5]),
+        yaw=flat(su.yaw),
+        velocity=associated_velocity(centre, vehicles, cfg.association_radius),
+        position_cov=flat(su.cov),
+        extent_std=flat(jnp.zeros_like(det.box[..., 3:5])),
+        existence=flat(det.score),
+        entropy=flat(det.entropy),
+        mutual_info=flat(det.mutual_info),
+        valid=flat(det.valid & (det.box[..., 0] >= 0.0)),
     )
     return pack_nearest(belief, cfg.num_obstacles, ego_pose[:2])
 
@@ -145,17 +175,24 @@ def make_perceive(
     def detector(key: jax.Array, scenario: Scenario) -> ObstacleBelief:
         k_scan, k_points, k_dropout = jax.random.split(key, 3)
         scan = lidar.scan(k_scan, scenario, cfg.lidar)
-        points, valid = select_points(k_points, scan.points, scan.valid, model.cfg.num_points, cfg.point_range,
-                                      cfg.far_depth)
-        det = detect(nnx.merge(graphdef, params), points[None], valid[None], k_dropout, num_samples=cfg.num_samples)
-        frame = FrameDetections(box=det.box[0], score=det.score[0], total=det.total[0], entropy=det.entropy[0],
-                                mutual_info=det.mutual_info[0], valid=det.valid[0])
-        return belief_from_detections(frame, scenario.ego_state[:3], scenario.vehicles, cfg)
+        yaws = VIEW_YAWS[: 1 + cfg.surround]
+        views = jnp.stack([view_points(scan.points, yaw) for yaw in yaws])  # [S, R, 4]
+        points, valid = jax.vmap(lambda k, p: select_points(k, p, scan.valid, model.cfg.num_points, cfg.point_range,
+                                                            cfg.far_depth))(jax.random.split(k_points, len(yaws)), views)
+        det = detect(nnx.merge(graphdef, params), points, valid, k_dropout, num_samples=cfg.num_samples)
+        frames = FrameDetections(box=det.box, score=det.score, total=det.total, entropy=det.entropy,
+                                 mutual_info=det.mutual_info, valid=det.valid)
+        return belief_from_detections(frames, scenario.ego_state[:3], scenario.vehicles, cfg)
 
     def from_surrogate(key: jax.Array, scenario: Scenario) -> ObstacleBelief:
         v = scenario.vehicles
-        boxes = world_boxes_to_frame(v.boxes, scenario.ego_state[:3], cfg.lidar.mount_height)
-        frame = surrogate_lib.perceive(key, surrogate, boxes, v.valid, cfg.num_false_positives, cfg.neighbours)
-        return belief_from_detections(frame, scenario.ego_state[:3], v, cfg)
+        poses = view_poses(scenario.ego_state[:3], cfg)
+
+        def view(k: jax.Array, pose: jax.Array) -> FrameDetections:
+            boxes = world_boxes_to_frame(v.boxes, pose, cfg.lidar.mount_height)
+            return surrogate_lib.perceive(k, surrogate, boxes, v.valid, cfg.num_false_positives, cfg.neighbours)
+
+        frames = jax.vmap(view)(jax.random.split(key, poses.shape[0]), poses)
+        return belief_from_detections(frames, scenario.ego_state[:3], v, cfg)
 
     return {"detector": detector, "surrogate": from_surrogate, "ground_truth": ground_truth}[cfg.mode]

@@ -14,7 +14,8 @@ from scipy import stats
 from jaxav.config import load_config
 from jaxav.evaluation import closed_loop as cl
 from jaxav.evaluation import metrics as M
-from jaxav.evaluation.perception import PerceptionConfig, belief_from_detections, make_perceive, select_points
+from jaxav.evaluation.perception import (PerceptionConfig, belief_from_detections, make_perceive, select_points,
+                                        view_points)
 from jaxav.perception import surrogate as S
 from jaxav.perception.metrics import FrameDetections
 from jaxav.perception.model import PointRCNN
@@ -112,16 +113,18 @@ def test_select_points_keeps_far_points_first_inside_the_range():
 def test_belief_from_detections_is_eq_13_15_in_the_world_with_associated_velocity():
     sc = sample(jax.random.key(5), ScenarioConfig())
     v = sc.vehicles
-    idx = int(np.flatnonzero(np.asarray(v.valid))[0])
     ego_pose = jnp.array([1.0, 2.0, 0.3])
-    box_world = v.boxes[idx]
     c, s = np.cos(-0.3), np.sin(-0.3)
+    ahead = c * (np.asarray(v.boxes[:, 0]) - 1.0) - s * (np.asarray(v.boxes[:, 1]) - 2.0) > 0.0  # in the front view
+    idx = int(np.flatnonzero(np.asarray(v.valid) & ahead)[0])
+    box_world = v.boxes[idx]
     d = np.asarray(box_world[:2]) - [1.0, 2.0]
     box_lidar = np.array([c * d[0] - s * d[1], s * d[0] + c * d[1], 0.0, 4.0, 1.7, 1.5, float(box_world[6]) - 0.3])
     det = FrameDetections(box=jnp.asarray([box_lidar, [5.0, 30.0, 0, 4, 1.7, 1.5, 0]], jnp.float32),
                           score=jnp.array([0.9, 0.4]), total=jnp.full((2, 7), 0.04), entropy=jnp.array([0.1, 0.6]),
                           mutual_info=jnp.array([0.01, 0.2]), valid=jnp.array([True, True]))
-    belief = belief_from_detections(det, ego_pose, v, PerceptionConfig(num_obstacles=4))
+    one_view = jax.tree.map(lambda x: x[None], det)
+    belief = belief_from_detections(one_view, ego_pose, v, PerceptionConfig(num_obstacles=4, surround=False))
     su = spatial_uncertainty(det.box, det.total, ego_pose)
     first = int(np.argmin(np.linalg.norm(np.asarray(su.center) - [1.0, 2.0], axis=1)))
     np.testing.assert_allclose(belief.centre[0], su.center[first], atol=1e-5)
@@ -132,6 +135,51 @@ def test_belief_from_detections_is_eq_13_15_in_the_world_with_associated_velocit
     np.testing.assert_allclose(belief.velocity[i], float(v.speed[idx]) * np.array([np.cos(yaw), np.sin(yaw)]),
                                atol=1e-5)
     np.testing.assert_allclose(belief.velocity[1 - i], 0.0)  # the phantom 30 m to the side stands still
+
+
+def test_view_points_turns_the_scan_into_the_rear_view():
+    pts = np.random.default_rng(0).normal(size=(50, 4)).astype(np.float32)
+    rear = np.asarray(view_points(jnp.asarray(pts), np.pi))
+    np.testing.assert_allclose(rear[:, :2], -pts[:, :2], atol=1e-6)
+    np.testing.assert_array_equal(rear[:, 2:], pts[:, 2:])
+
+
+def test_surround_beliefs_place_each_view_in_the_world_and_keep_its_own_half():
+    v = sample(jax.random.key(5), ScenarioConfig()).vehicles
+    ego_pose = jnp.array([1.0, 2.0, 0.3])
+    box = lambda x, y: [x, y, 0.0, 4.0, 1.7, 1.5, 0.0]
+    # Front view: a car 10 m ahead. Rear view (turned by pi): a car 8 m behind, and one
+    # at -3 m in the rear frame, which lies ahead of the ego and so belongs to the front view.
+    det = FrameDetections(box=jnp.asarray([[box(10.0, 0.0), box(0.0, 0.0)], [box(8.0, 1.0), box(-3.0, 0.0)]]),
+                          score=jnp.full((2, 2), 0.9), total=jnp.full((2, 2, 7), 0.04), entropy=jnp.zeros((2, 2)),
+                          mutual_info=jnp.zeros((2, 2)), valid=jnp.array([[True, False], [True, True]]))
+    belief = belief_from_detections(det, ego_pose, v, PerceptionConfig(num_obstacles=4))
+    c, s = np.cos(0.3), np.sin(0.3)
+    heading, left = np.array([c, s]), np.array([-s, c])
+    want = [np.array([1.0, 2.0]) - 8.0 * heading - 1.0 * left, np.array([1.0, 2.0]) + 10.0 * heading]  # nearest first
+    assert np.asarray(belief.valid).tolist() == [True, True, False, False]
+    np.testing.assert_allclose(np.asarray(belief.centre[:2]), want, atol=1e-5)
+    np.testing.assert_allclose(float(belief.yaw[0]), 0.3 + np.pi - 2 * np.pi, atol=1e-5)
+
+
+def test_surround_surrogate_perceives_vehicles_behind_the_ego(surrogate):
+    sc = sample(jax.random.key(7), ScenarioConfig(num_vehicles=(20, 20)))
+    ego = np.asarray(sc.ego_state)
+    v = sc.vehicles
+    behind = np.asarray(v.valid) & ((np.asarray(v.boxes[:, :2]) - ego[:2]) @ [np.cos(ego[2]), np.sin(ego[2])] < -5.0)
+    assert behind.sum() > 0
+
+    def count_behind(surround: bool) -> int:
+        perceive = jax.jit(make_perceive(PerceptionConfig(mode="surrogate", surround=surround, num_false_positives=0),
+                                         surrogate=surrogate))
+        n = 0
+        for k in range(8):
+            b = perceive(jax.random.key(k), sc)
+            lon = (np.asarray(b.centre) - ego[:2]) @ [np.cos(ego[2]), np.sin(ego[2])]
+            n += int(np.sum(np.asarray(b.valid) & (lon < -5.0)))
+        return n
+
+    assert count_behind(False) == 0 and count_behind(True) > 0
 
 
 def _episodes(collided, reached, risk, executed, distance):
