@@ -2,16 +2,19 @@
 (tables, CSV, JSON, figures), its configuration errors, and ``python -m eval scene``."""
 
 import csv
+import dataclasses
 import json
 
 import pytest
 
 from eval.__main__ import main
+from jaxav.config import load_config
+from jaxav.evaluation import closed_loop, sweep
 
 PNG = b"\x89PNG\r\n\x1a\n"
 
 
-def test_closed_loop_main_job_writes_the_tables_and_figures(tmp_path, capsys):
+def test_closed_loop_main_job_writes_the_tables_and_figures_and_resumes(tmp_path, capsys, monkeypatch):
     assert main(["--config", "configs/eval/tiny.py", "--out", str(tmp_path)]) == 0
     out = capsys.readouterr().out
     assert "| set | planner | succ_1 %" in out and "| t1 | pu_rrt |" in out and "| t4 | cl_rrt |" in out
@@ -24,6 +27,30 @@ def test_closed_loop_main_job_writes_the_tables_and_figures(tmp_path, capsys):
     assert {r["metric"] for r in rows} >= {"succ_1", "succ_2", "succ_3", "risk_max", "collision_rate"}
     for name in ("trajectories.png", "risk.png", "collision_vs_p_safe.png"):
         assert (tmp_path / name).read_bytes()[:8] == PNG
+    assert len(list((tmp_path / "chunks").glob("*.npz"))) == 5  # 2 sets x 2 planners + the p_safe run, 1 chunk each
+
+    table = (tmp_path / "table.md").read_text()
+    made = []
+    real = closed_loop.make_rollout
+    monkeypatch.setattr(closed_loop, "make_rollout", lambda cfg, *a: made.append(cfg.planner.p_safe) or real(cfg, *a))
+    # Stopped after all but the p_safe run: only that run is computed again, and the
+    # results are the same.
+    for path in (tmp_path / "chunks").glob("t4-pu_rrt@0.9-*.npz"):
+        path.unlink()
+    assert main(["--config", "configs/eval/tiny.py", "--out", str(tmp_path)]) == 0
+    assert made == [0.9]
+    assert (tmp_path / "table.md").read_text() == table
+
+
+def test_chunk_files_are_named_by_everything_their_episodes_depend_on():
+    cfg = load_config("configs/eval/tiny.py")
+    loop = dataclasses.replace(cfg.loop, planner=cfg.planners[0])
+    name = sweep.chunk_path(cfg, loop, 0, "pu_rrt", 0, "abc")
+    assert name == sweep.chunk_path(cfg, loop, 0, "pu_rrt", 0, "abc") and name.name.startswith("t1-pu_rrt-000000-")
+    others = [sweep.chunk_path(dataclasses.replace(cfg, seed=1), loop, 0, "pu_rrt", 0, "abc"),
+              sweep.chunk_path(cfg, dataclasses.replace(loop, planner=cfg.planners[1]), 0, "pu_rrt", 0, "abc"),
+              sweep.chunk_path(cfg, loop, 0, "pu_rrt", 2, "abc"), sweep.chunk_path(cfg, loop, 0, "pu_rrt", 0, "abd")]
+    assert name not in others
 
 
 def test_closed_loop_main_job_reports_bad_input_in_one_line(tmp_path, capsys):

@@ -25,6 +25,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
+import pathlib
 from typing import Callable
 
 import jax
@@ -93,6 +95,30 @@ class Episodes:
     reused: jax.Array  # [C] bool, the cycle kept its previous path (Alg. 2)
     iterations: jax.Array  # [C] int32 tree samples processed
     beliefs: ObstacleBelief  # [C, K] the beliefs of each cycle (for figures)
+
+
+def save_episodes(path: str | os.PathLike, episodes: Episodes, **extra: float) -> pathlib.Path:
+    """Writes ``episodes`` (and the scalars ``extra``) to the ``.npz`` file ``path``
+    atomically: a temporary file beside it, then renamed into place."""
+    path = pathlib.Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    arrays = {f.name: getattr(episodes, f.name) for f in dataclasses.fields(Episodes) if f.name != "beliefs"}
+    arrays |= {f"beliefs.{f.name}": getattr(episodes.beliefs, f.name) for f in dataclasses.fields(ObstacleBelief)}
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "wb") as f:
+        np.savez(f, **{k: np.asarray(v) for k, v in arrays.items()}, **{f"extra.{k}": v for k, v in extra.items()})
+    os.replace(tmp, path)
+    return path
+
+
+def load_episodes(path: str | os.PathLike) -> tuple[Episodes, dict[str, float]]:
+    """``(episodes, extra)`` as ``save_episodes`` wrote them to ``path``."""
+    with np.load(path) as data:
+        arrays = {name: data[name] for name in data.files}
+    belief = ObstacleBelief(**{f.name: arrays[f"beliefs.{f.name}"] for f in dataclasses.fields(ObstacleBelief)})
+    fields = {f.name: arrays[f.name] for f in dataclasses.fields(Episodes) if f.name != "beliefs"}
+    extra = {k.removeprefix("extra."): float(v) for k, v in arrays.items() if k.startswith("extra.")}
+    return Episodes(**fields, beliefs=belief), extra
 
 
 def track(ego: jax.Array, path: Path, stop_at_end: jax.Array, prev_errors: jax.Array, cfg: ClosedLoopConfig

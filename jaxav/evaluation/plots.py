@@ -78,8 +78,8 @@ def save_collision_vs_p_safe(path: str | pathlib.Path, results: dict[str, dict],
     fig, ax = plt.subplots(figsize=(5.5, 4))
     ax.errorbar(1.0 - p, rate, yerr=[rate - lo, hi - rate], fmt="o-", capsize=3, label=f"{planner}: measured")
     ax.plot(1.0 - p, 1.0 - p, "k--", lw=1, label="promised per waypoint: 1 - p_safe")
+    ax.set_xlim(0.5 * (1.0 - p.max()), 2.0 * (1.0 - p.min()))  # before the log scale: one point has no span
     ax.set_xscale("log")
-    ax.set_xlim(0.5 * (1.0 - p.max()), 2.0 * (1.0 - p.min()))
     ax.set_xlabel("1 - p_safe")
     ax.set_ylabel("collision rate per episode")
     ax.legend(fontsize=8)

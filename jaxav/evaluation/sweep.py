@@ -10,14 +10,23 @@ metrics ``results[set][planner] = metrics.summarize(...)`` and writes
 ``table.md`` (Table I layout, and the beyond-paper columns with their 95% intervals),
 ``results.json``, ``results.csv`` and the figures (``jaxav.evaluation.plots``). Each
 summary also holds ``cycle_time_s``: the wall-clock time of the run per planned cycle
-(perception, planning and execution; the first run of each planner includes its
+(perception, planning and execution; the first chunk of each planner includes its
 compilation).
+
+Every chunk of episodes is saved under ``out/chunks`` as it finishes
+(``closed_loop.save_episodes``, atomically), named by its set, run, index and a digest
+of everything it depends on (the loop and planner, the scenario set, seed, episodes,
+chunk size, the ``jaxav`` sources and the model files the perception reads). A run that is stopped and
+started again with the same ``out`` loads the chunks it already has and computes only
+the rest (with their recorded wall time); a changed configuration, code or model
+never reuses a chunk.
 """
 
 from __future__ import annotations
 
 import csv
 import dataclasses
+import hashlib
 import json
 import pathlib
 import time
@@ -100,6 +109,34 @@ def sample_set(cfg: EvalConfig, index: int) -> tuple[jax.Array, Scenario]:
     return jax.random.split(k_episode, cfg.episodes), scenarios
 
 
+def inputs_digest(cfg: EvalConfig, model_dir: str | pathlib.Path | None) -> str:
+    """SHA-256 of the code and model files the episodes depend on: the ``jaxav``
+    sources, and the files ``cfg.loop.perception.mode`` reads (all of ``model_dir`` for
+    the detector, its surrogate file for the surrogate, none for ground truth)."""
+    package = pathlib.Path(__file__).resolve().parents[1]
+    files = [(package, p) for p in sorted(package.rglob("*.py"))]
+    mode = cfg.loop.perception.mode
+    if mode != "ground_truth":
+        root = pathlib.Path(model_dir)
+        model = sorted(p for p in root.rglob("*") if p.is_file()) if mode == "detector" else [root / surrogate_lib.FILE_NAME]
+        files += [(root, p) for p in model]
+    digest = hashlib.sha256()
+    for root, path in files:
+        digest.update(str(path.relative_to(root)).encode() + path.read_bytes())
+    return digest.hexdigest()
+
+
+def chunk_path(cfg: EvalConfig, loop: closed_loop.ClosedLoopConfig, index: int, label: str, start: int,
+               inputs: str) -> pathlib.Path:
+    """``chunks/<set>-<label>-<start>-<digest>.npz``: the file of the chunk of episodes
+    ``start ...`` of run ``label`` on set ``index``, the digest over everything its
+    episodes depend on (``inputs``: ``inputs_digest``)."""
+    key = {"loop": checkpoint.config_to_dict(loop), "set": checkpoint.config_to_dict(cfg.sets[index]), "index": index,
+           "seed": cfg.seed, "episodes": cfg.episodes, "chunk": cfg.chunk, "start": start, "inputs": inputs}
+    digest = hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:16]
+    return pathlib.Path("chunks") / f"{cfg.sets[index].name}-{label}-{start:06d}-{digest}.npz"
+
+
 def _runs(cfg: EvalConfig) -> list[tuple[str, PlannerConfig, int]]:
     """``(label, planner, set index)`` of every run: each planner on each set, then the
     ``p_safe`` sweep of the first planner."""
@@ -119,6 +156,7 @@ def run(cfg: EvalConfig, model_dir: str | pathlib.Path | None, out: str | pathli
     perceive = make_perceive(cfg.loop.perception, model=model, surrogate=surrogate)
     sets = [sample_set(cfg, i) for i in range(len(cfg.sets))]
     runs = _runs(cfg)
+    inputs = inputs_digest(cfg, model_dir)
     results: dict[str, dict[str, dict]] = {}
     figure_set = cfg.figure_set or cfg.sets[-1].name
     drawn: dict[str, closed_loop.Episodes] = {}  # the first episode of figure_set, per planner
@@ -126,16 +164,24 @@ def run(cfg: EvalConfig, model_dir: str | pathlib.Path | None, out: str | pathli
     rollouts: dict[PlannerConfig, object] = {}
     for label, planner, index in runs:
         loop = dataclasses.replace(cfg.loop, planner=planner)
-        if planner not in rollouts:
-            rollouts[planner] = closed_loop.make_rollout(loop, perceive)
         keys, scenarios = sets[index]
-        chunks, start = [], time.perf_counter()
+        chunks, wall = [], 0.0
         for c in range(0, cfg.episodes, cfg.chunk):
-            part = jax.tree.map(lambda x: x[c:c + cfg.chunk], (keys, scenarios))
-            chunks.append(jax.tree.map(np.asarray, rollouts[planner](*part)))
+            path = out / chunk_path(cfg, loop, index, label, c, inputs)
+            if path.is_file():
+                ep, extra = closed_loop.load_episodes(path)
+            else:
+                if planner not in rollouts:
+                    rollouts[planner] = closed_loop.make_rollout(loop, perceive)
+                part = jax.tree.map(lambda x: x[c:c + cfg.chunk], (keys, scenarios))
+                start = time.perf_counter()
+                ep = jax.tree.map(np.asarray, rollouts[planner](*part))
+                extra = {"wall_s": time.perf_counter() - start}
+                closed_loop.save_episodes(path, ep, **extra)
+            chunks.append(ep)
+            wall += extra["wall_s"]
             bar.set_postfix_str(f"{cfg.sets[index].name} {label}")
             bar.update(cfg.chunk)
-        wall = time.perf_counter() - start
         ep = jax.tree.map(lambda *xs: np.concatenate(xs), *chunks)
         name = cfg.sets[index].name
         summary = metrics.summarize(ep, planner.p_safe, cfg.loop.env.dt)
