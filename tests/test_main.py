@@ -5,6 +5,7 @@ import csv
 import dataclasses
 import json
 
+import numpy as np
 import pytest
 
 from eval.__main__ import main
@@ -19,7 +20,11 @@ def test_closed_loop_main_job_writes_the_tables_and_figures_and_resumes(tmp_path
     out = capsys.readouterr().out
     assert "| set | planner | succ_1 %" in out and "| t1 | pu_rrt |" in out and "| t4 | cl_rrt |" in out
     record = json.loads((tmp_path / "results.json").read_text())
-    assert set(record["results"]) == {"t1", "t4"}
+    assert set(record["results"]) == {"t1", "t4", "all"}
+    pooled = record["results"]["all"]
+    assert set(pooled) == {"pu_rrt", "cl_rrt"} and pooled["pu_rrt"]["succ_1"]["n"] == 4  # 2 sets x 2 episodes
+    assert pooled["pu_rrt"]["collision_rate"]["value"] == pytest.approx(
+        np.mean([record["results"][s]["pu_rrt"]["collision_rate"]["value"] for s in ("t1", "t4")]))
     assert set(record["results"]["t4"]) == {"pu_rrt", "cl_rrt", "pu_rrt@0.9"}
     for m in record["results"]["t1"]["pu_rrt"].values():
         assert m["n"] >= 0
@@ -45,12 +50,17 @@ def test_closed_loop_main_job_writes_the_tables_and_figures_and_resumes(tmp_path
 def test_chunk_files_are_named_by_everything_their_episodes_depend_on():
     cfg = load_config("configs/eval/tiny.py")
     loop = dataclasses.replace(cfg.loop, planner=cfg.planners[0])
-    name = sweep.chunk_path(cfg, loop, 0, "pu_rrt", 0, "abc")
-    assert name == sweep.chunk_path(cfg, loop, 0, "pu_rrt", 0, "abc") and name.name.startswith("t1-pu_rrt-000000-")
-    others = [sweep.chunk_path(dataclasses.replace(cfg, seed=1), loop, 0, "pu_rrt", 0, "abc"),
-              sweep.chunk_path(cfg, dataclasses.replace(loop, planner=cfg.planners[1]), 0, "pu_rrt", 0, "abc"),
-              sweep.chunk_path(cfg, loop, 0, "pu_rrt", 2, "abc"), sweep.chunk_path(cfg, loop, 0, "pu_rrt", 0, "abd")]
-    assert name not in others
+    keys, scenarios = sweep.sample_set(cfg, 0)
+    name = sweep.chunk_path(loop, "t1", "pu_rrt", 0, keys, scenarios, "abc")
+    assert name == sweep.chunk_path(loop, "t1", "pu_rrt", 0, keys, scenarios, "abc")
+    assert name.parent.name == "chunks" and name.name.startswith("t1-pu_rrt-000000-")
+    other_keys, other_scenarios = sweep.sample_set(dataclasses.replace(cfg, seed=1), 0)
+    others = [sweep.chunk_path(loop, "t1", "pu_rrt", 0, other_keys, scenarios, "abc"),
+              sweep.chunk_path(loop, "t1", "pu_rrt", 0, keys, other_scenarios, "abc"),
+              sweep.chunk_path(dataclasses.replace(loop, planner=cfg.planners[1]), "t1", "pu_rrt", 0, keys, scenarios,
+                               "abc"),
+              sweep.chunk_path(loop, "t1", "pu_rrt", 0, keys, scenarios, "abd")]
+    assert len({p.name[len("t1-pu_rrt-000000-"):] for p in others + [name]}) == 5
 
 
 def test_closed_loop_main_job_reports_bad_input_in_one_line(tmp_path, capsys):

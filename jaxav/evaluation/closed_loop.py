@@ -9,7 +9,9 @@ previous path when it is still better), then tracks the reference path for
 executed step the waypoint risk is judged with the perception uncertainty (Eq. 22 with
 the beliefs of the cycle, their per-obstacle covariances and misdetection filter of
 PU-RRT whatever the planner, and the planned pose covariance of the tracked waypoint),
-so the three planners are scored alike. Done episodes skip their cycles.
+so the three planners are scored alike. Done episodes skip their cycles. After a
+collision the episode records the vehicle hit (``contact_of``): where it was relative
+to the ego, and whether the last cycle's beliefs held it.
 
 ``make_rollout(cfg, perceive)(keys [B], scenarios [B]) -> Episodes [B]`` runs a batch:
 episode ``b`` starts from ``scenarios[b]`` and draws its motion noise, perception and
@@ -36,7 +38,7 @@ from flax import struct
 from jax.sharding import Mesh, PartitionSpec
 
 from jaxav.config import check_fields
-from jaxav.geometry import wrap_angle
+from jaxav import geometry
 from jaxav.planning import risk as risk_lib
 from jaxav.planning.config import PlannerConfig
 from jaxav.planning.pu_rrt import make_replanner
@@ -94,6 +96,8 @@ class Episodes:
     status: jax.Array  # [C] int32 PlanResult status of each cycle (-1: skipped, episode done)
     reused: jax.Array  # [C] bool, the cycle kept its previous path (Alg. 2)
     iterations: jax.Array  # [C] int32 tree samples processed
+    contact: jax.Array  # [3] after a collision: the vehicle hit, (lon, lat) m of its centre in the ego frame and its speed m/s
+    contact_perceived: jax.Array  # [] bool, after a collision: the last cycle's beliefs held the vehicle hit
     beliefs: ObstacleBelief  # [C, K] the beliefs of each cycle (for figures)
 
 
@@ -146,7 +150,7 @@ def track(ego: jax.Array, path: Path, stop_at_end: jax.Array, prev_errors: jax.A
     ahead = jnp.maximum(ahead - ego[3] / p.speed_gain, 0.0)  # less the distance the speed loop's lag covers
     v_ref = jnp.where(stop_at_end, jnp.minimum(v_ref, jnp.sqrt(2.0 * cfg.stopping_decel * ahead)), v_ref)
     errors = tracking_errors(ego, target)
-    rate = wrap_angle(errors[0] - prev_errors[0]) / p.dt
+    rate = geometry.wrap_angle(errors[0] - prev_errors[0]) / p.dt
     steer = jnp.where(path.length > 0, p.kp_heading * errors[0] + p.kd_heading * rate, 0.0)
     control = dynamics.clip_control(jnp.stack([p.speed_gain * (v_ref - ego[3]), steer]), p.vehicle)
     return control, errors
@@ -165,6 +169,22 @@ def problem_of(state: env.EnvState, belief: ObstacleBelief, cfg: ClosedLoopConfi
         road=sc.road,
         obstacles=belief,
     )
+
+
+def contact_of(state: env.EnvState, belief: ObstacleBelief, time: jax.Array, radius: float
+               ) -> tuple[jax.Array, jax.Array]:
+    """``(contact [3], perceived [])`` of the vehicle nearest the ego box in ``state``
+    (the one hit, after a collision): its centre in the ego frame, its speed, and
+    whether a valid belief moved ``time`` s with its velocity lies within ``radius`` m of
+    it."""
+    sc = state.scenario
+    gap = jax.vmap(lambda b: geometry.bev_box_distance(sc.ego_box, b))(sc.vehicles.boxes)
+    hit = jnp.argmin(jnp.where(sc.vehicles.valid, gap, jnp.inf))
+    box = sc.vehicles.boxes[hit]
+    rel = geometry.transform_poses(box[jnp.array([0, 1, 6])], sc.ego_state[:3])
+    predicted = belief.centre + belief.velocity * time
+    perceived = jnp.any(belief.valid & (jnp.linalg.norm(predicted - box[:2], axis=-1) <= radius))
+    return jnp.stack([rel[0], rel[1], sc.vehicles.speed[hit]]), perceived
 
 
 def make_judge(belief: ObstacleBelief, judge: PlannerConfig) -> Callable[..., jax.Array]:
@@ -230,6 +250,10 @@ def make_episode(cfg: ClosedLoopConfig, perceive: Perceive) -> Callable[[jax.Arr
             cycle, (start, Path.empty(cfg.planner.max_path_len)), keys
         )
         ego, executed, risk, gap = (x.reshape((-1,) + x.shape[2:]) for x in rows)
+        last = jnp.maximum(final.step - 1, 0) // steps  # the cycle of the last step taken
+        belief = jax.tree.map(lambda x: x[last], beliefs)
+        contact, perceived = contact_of(final, belief, (final.step - last * steps) * cfg.env.dt,
+                                        cfg.perception.association_radius)
         return Episodes(
             ego=jnp.concatenate([start.scenario.ego_state[None], ego]),
             executed=executed,
@@ -245,6 +269,8 @@ def make_episode(cfg: ClosedLoopConfig, perceive: Perceive) -> Callable[[jax.Arr
             status=info[0],
             reused=info[1],
             iterations=info[2],
+            contact=jnp.where(final.collided, contact, 0.0),
+            contact_perceived=final.collided & perceived,
             beliefs=beliefs,
         )
 

@@ -14,8 +14,10 @@ Beyond the paper: ``collision_rate`` (1 - ``succ_1``: each trial is one Monte Ca
 of the scenario, the motion noise and the perception), compared with the bound
 ``1 - p_safe`` that the planner's chance constraint promises per waypoint;
 ``min_clearance`` (m, mean over trials of the smallest distance to any vehicle),
-``time_to_goal`` (s, over the arrived trials), ``off_road``, and the planning cycles'
-outcomes. Every figure comes with a 95% confidence interval: Wilson's for
+``time_to_goal`` (s, over the arrived trials), ``off_road``, the planning cycles'
+outcomes, and two causes of the collisions (over the collided trials):
+``hit_from_behind`` (the vehicle hit had its centre behind the ego's: the traffic ran
+into the ego) and ``hit_unperceived`` (the last cycle's beliefs did not hold it). Every figure comes with a 95% confidence interval: Wilson's for
 proportions, the normal approximation of the mean otherwise.
 """
 
@@ -81,6 +83,9 @@ def episode_outcomes(ep: Episodes, p_safe: float, dt: float) -> dict[str, np.nda
         "time": np.asarray(ep.steps) * dt,
         "off_road": np.asarray(ep.off_road),
         "reached": np.asarray(ep.reached),
+        "collided": np.asarray(ep.collided),
+        "hit_from_behind": np.asarray(ep.contact)[:, 0] < 0.0,
+        "hit_unperceived": ~np.asarray(ep.contact_perceived),
     }
 
 
@@ -101,6 +106,8 @@ def summarize(ep: Episodes, p_safe: float, dt: float) -> dict[str, dict[str, flo
         "min_clearance": mean(o["min_clearance"][np.isfinite(o["min_clearance"])]),
         "time_to_goal": mean(o["time"][o["reached"]]),
         "off_road": proportion(o["off_road"]),
+        "hit_from_behind": proportion(o["hit_from_behind"][o["collided"]]),
+        "hit_unperceived": proportion(o["hit_unperceived"][o["collided"]]),
         "cycles_reached": proportion(status[planned] == PlanResult.REACHED),
         "cycles_fallback": proportion(status[planned] == PlanResult.FALLBACK),
         "cycles_start_infeasible": proportion(status[planned] == PlanResult.START_INFEASIBLE),
@@ -118,7 +125,8 @@ TABLE_COLUMNS = (
 BEYOND_COLUMNS = (
     ("collision_rate", "collision % [95% CI]", 100.0), ("min_clearance", "min clearance m", 1.0),
     ("time_to_goal", "time to goal s", 1.0), ("off_road", "off road %", 100.0),
-    ("cycles_fallback", "fallback cycles %", 100.0),
+    ("cycles_fallback", "fallback cycles %", 100.0), ("hit_from_behind", "of collisions: hit from behind %", 100.0),
+    ("hit_unperceived", "of collisions: not perceived %", 100.0),
 )
 
 

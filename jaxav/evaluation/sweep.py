@@ -6,7 +6,8 @@ occlusion), the number of episodes and the perception. ``run(cfg, model_dir, out
 samples every set once (``fold_in(seed, set index)``), runs every planner on the same
 scenarios with the same episode keys (``closed_loop.make_rollout``, in chunks, with a
 progress bar), and optionally PU-RRT at several ``p_safe`` on one set. It returns the
-metrics ``results[set][planner] = metrics.summarize(...)`` and writes
+metrics ``results[set][planner] = metrics.summarize(...)``, with several sets also
+``results["all"][planner]`` over the episodes of every set (``POOLED``), and writes
 ``table.md`` (Table I layout, and the beyond-paper columns with their 95% intervals),
 ``results.json``, ``results.csv`` and the figures (``jaxav.evaluation.plots``). Each
 summary also holds ``cycle_time_s``: the wall-clock time of the run per planned cycle
@@ -14,12 +15,13 @@ summary also holds ``cycle_time_s``: the wall-clock time of the run per planned 
 compilation).
 
 Every chunk of episodes is saved under ``out/chunks`` as it finishes
-(``closed_loop.save_episodes``, atomically), named by its set, run, index and a digest
-of everything it depends on (the loop and planner, the scenario set, seed, episodes,
-chunk size, the ``jaxav`` sources and the model files the perception reads). A run that is stopped and
-started again with the same ``out`` loads the chunks it already has and computes only
-the rest (with their recorded wall time); a changed configuration, code or model
-never reuses a chunk.
+(``closed_loop.save_episodes``, atomically), named by its set, run, start and a digest
+of everything its episodes depend on (``chunk_path``: the loop and planner, the
+chunk's episode keys and scenarios, the ``jaxav`` sources but the post-processing
+modules, and the model files the perception reads). A run that is stopped and started
+again with the same ``out`` loads the chunks it already has and computes only the rest
+(with their recorded wall time); a changed configuration, scenario, code or model
+never reuses a chunk, while a change of the metrics, tables or figures reuses them all.
 """
 
 from __future__ import annotations
@@ -42,6 +44,10 @@ from jaxav.evaluation.perception import make_perceive
 from jaxav.perception import surrogate as surrogate_lib
 from jaxav.planning.config import PlannerConfig
 from jaxav.sim.scenario import Scenario, ScenarioConfig, sample
+
+POOLED = "all"  # the results "set" of each planner over the episodes of every set
+POST_PROCESSING = ("evaluation/sweep.py", "evaluation/metrics.py", "evaluation/plots.py", "viz.py")
+# jaxav modules that only orchestrate runs or read finished episodes: outside a chunk's digest
 
 
 @dataclasses.dataclass(frozen=True)
@@ -73,6 +79,7 @@ class EvalConfig:
             (len(self.planners) > 0, "planners", "must name at least one planner"),
             (len(self.sets) > 0, "sets", "must name at least one scenario set"),
             (len(set(names)) == len(names), "sets", f"names must be unique, got {names}"),
+            (POOLED not in names, "sets", f"{POOLED!r} names the pooled results, not a set"),
             (len({p.name for p in self.planners}) == len(self.planners), "planners", "names must be unique"),
             (self.episodes > 0 and self.chunk > 0, "episodes", "episodes and chunk must be positive"),
             (self.episodes % self.chunk == 0, "episodes", f"must be a multiple of chunk={self.chunk}"),
@@ -111,10 +118,12 @@ def sample_set(cfg: EvalConfig, index: int) -> tuple[jax.Array, Scenario]:
 
 def inputs_digest(cfg: EvalConfig, model_dir: str | pathlib.Path | None) -> str:
     """SHA-256 of the code and model files the episodes depend on: the ``jaxav``
-    sources, and the files ``cfg.loop.perception.mode`` reads (all of ``model_dir`` for
-    the detector, its surrogate file for the surrogate, none for ground truth)."""
+    sources but ``POST_PROCESSING``, and the files ``cfg.loop.perception.mode`` reads
+    (all of ``model_dir`` for the detector, its surrogate file for the surrogate, none
+    for ground truth)."""
     package = pathlib.Path(__file__).resolve().parents[1]
-    files = [(package, p) for p in sorted(package.rglob("*.py"))]
+    sources = (p for p in sorted(package.rglob("*.py")) if p.relative_to(package).as_posix() not in POST_PROCESSING)
+    files = [(package, p) for p in sources]
     mode = cfg.loop.perception.mode
     if mode != "ground_truth":
         root = pathlib.Path(model_dir)
@@ -126,15 +135,20 @@ def inputs_digest(cfg: EvalConfig, model_dir: str | pathlib.Path | None) -> str:
     return digest.hexdigest()
 
 
-def chunk_path(cfg: EvalConfig, loop: closed_loop.ClosedLoopConfig, index: int, label: str, start: int,
-               inputs: str) -> pathlib.Path:
+def chunk_path(loop: closed_loop.ClosedLoopConfig, set_name: str, label: str, start: int, keys: jax.Array,
+               scenarios: Scenario, inputs: str) -> pathlib.Path:
     """``chunks/<set>-<label>-<start>-<digest>.npz``: the file of the chunk of episodes
-    ``start ...`` of run ``label`` on set ``index``, the digest over everything its
-    episodes depend on (``inputs``: ``inputs_digest``)."""
-    key = {"loop": checkpoint.config_to_dict(loop), "set": checkpoint.config_to_dict(cfg.sets[index]), "index": index,
-           "seed": cfg.seed, "episodes": cfg.episodes, "chunk": cfg.chunk, "start": start, "inputs": inputs}
-    digest = hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:16]
-    return pathlib.Path("chunks") / f"{cfg.sets[index].name}-{label}-{start:06d}-{digest}.npz"
+    ``start ...`` of run ``label`` on set ``set_name``, the digest over everything its
+    episodes depend on: the loop (with the planner), the chunk's episode keys and
+    scenarios, and ``inputs`` (``inputs_digest``)."""
+    digest = hashlib.sha256(json.dumps(checkpoint.config_to_dict(loop), sort_keys=True).encode() + inputs.encode())
+    for leaf in jax.tree.leaves((jax.random.key_data(keys), scenarios)):
+        digest.update(np.ascontiguousarray(leaf).tobytes())
+    return pathlib.Path("chunks") / f"{set_name}-{label}-{start:06d}-{digest.hexdigest()[:16]}.npz"
+
+
+def _concatenate(episodes: list[closed_loop.Episodes]) -> closed_loop.Episodes:
+    return jax.tree.map(lambda *xs: np.concatenate(xs), *episodes)
 
 
 def _runs(cfg: EvalConfig) -> list[tuple[str, PlannerConfig, int]]:
@@ -159,37 +173,41 @@ def run(cfg: EvalConfig, model_dir: str | pathlib.Path | None, out: str | pathli
     inputs = inputs_digest(cfg, model_dir)
     results: dict[str, dict[str, dict]] = {}
     figure_set = cfg.figure_set or cfg.sets[-1].name
+    kept: dict[str, list] = {}  # planner -> (episodes, wall) of each set, for the pooled rows
     drawn: dict[str, closed_loop.Episodes] = {}  # the first episode of figure_set, per planner
     bar = tqdm(total=len(runs) * cfg.episodes, unit="episode", disable=not progress, desc="closed loop")
     rollouts: dict[PlannerConfig, object] = {}
     for label, planner, index in runs:
         loop = dataclasses.replace(cfg.loop, planner=planner)
-        keys, scenarios = sets[index]
+        name = cfg.sets[index].name
         chunks, wall = [], 0.0
         for c in range(0, cfg.episodes, cfg.chunk):
-            path = out / chunk_path(cfg, loop, index, label, c, inputs)
+            part = jax.tree.map(lambda x: x[c:c + cfg.chunk], sets[index])
+            path = out / chunk_path(loop, name, label, c, *part, inputs)
             if path.is_file():
                 ep, extra = closed_loop.load_episodes(path)
             else:
                 if planner not in rollouts:
                     rollouts[planner] = closed_loop.make_rollout(loop, perceive)
-                part = jax.tree.map(lambda x: x[c:c + cfg.chunk], (keys, scenarios))
                 start = time.perf_counter()
                 ep = jax.tree.map(np.asarray, rollouts[planner](*part))
                 extra = {"wall_s": time.perf_counter() - start}
                 closed_loop.save_episodes(path, ep, **extra)
             chunks.append(ep)
             wall += extra["wall_s"]
-            bar.set_postfix_str(f"{cfg.sets[index].name} {label}")
+            bar.set_postfix_str(f"{name} {label}")
             bar.update(cfg.chunk)
-        ep = jax.tree.map(lambda *xs: np.concatenate(xs), *chunks)
-        name = cfg.sets[index].name
-        summary = metrics.summarize(ep, planner.p_safe, cfg.loop.env.dt)
-        cycles = int(np.sum(ep.status >= 0))
-        summary["cycle_time_s"] = {"value": wall / max(cycles, 1), "lo": np.nan, "hi": np.nan, "n": cycles}
-        results.setdefault(name, {})[label] = summary
-        if name == figure_set and label in {p.name for p in cfg.planners}:
-            drawn[label] = jax.tree.map(lambda x: x[0], ep)
+        ep = _concatenate(chunks)
+        results.setdefault(name, {})[label] = _summary(ep, planner, wall, cfg)
+        if label in {p.name for p in cfg.planners}:
+            kept.setdefault(label, []).append((ep.replace(beliefs=None), wall))
+            if name == figure_set:
+                drawn[label] = jax.tree.map(lambda x: x[0], ep)
+    if len(cfg.sets) > 1:
+        for planner in cfg.planners:
+            ep = _concatenate([e for e, _ in kept[planner.name]])
+            wall = sum(w for _, w in kept[planner.name])
+            results.setdefault(POOLED, {})[planner.name] = _summary(ep, planner, wall, cfg)
     bar.close()
     write_outputs(cfg, results, out)
     from jaxav.evaluation import plots  # matplotlib only when drawing
@@ -202,6 +220,14 @@ def run(cfg: EvalConfig, model_dir: str | pathlib.Path | None, out: str | pathli
         sweep_set = cfg.p_safe_set or cfg.sets[-1].name
         plots.save_collision_vs_p_safe(out / "collision_vs_p_safe.png", results[sweep_set], cfg.planners[0].name)
     return results
+
+
+def _summary(ep: closed_loop.Episodes, planner: PlannerConfig, wall: float, cfg: EvalConfig) -> dict:
+    """``metrics.summarize`` of one run's episodes, and the wall time per planned cycle."""
+    summary = metrics.summarize(ep, planner.p_safe, cfg.loop.env.dt)
+    cycles = int(np.sum(ep.status >= 0))
+    summary["cycle_time_s"] = {"value": wall / max(cycles, 1), "lo": np.nan, "hi": np.nan, "n": cycles}
+    return summary
 
 
 def write_outputs(cfg: EvalConfig, results: dict, out: pathlib.Path) -> None:

@@ -182,22 +182,26 @@ def test_surround_surrogate_perceives_vehicles_behind_the_ego(surrogate):
     assert count_behind(False) == 0 and count_behind(True) > 0
 
 
-def _episodes(collided, reached, risk, executed, distance):
+def _episodes(collided, reached, risk, executed, distance, contact_lon=None, perceived=None):
     b, s = np.asarray(risk).shape
+    contact = np.zeros((b, 3)) if contact_lon is None else np.stack([contact_lon, np.zeros(b), np.zeros(b)], 1)
     zeros = np.zeros((b, 1))
     return cl.Episodes(
         ego=np.zeros((b, s + 1, 4)), executed=np.asarray(executed), risk=np.asarray(risk, float),
         clearance=np.ones((b, s)), collided=np.asarray(collided), reached=np.asarray(reached),
         off_road=np.zeros(b, bool), steps=np.asarray(executed).sum(1), distance_travelled=np.asarray(distance, float),
         goal=np.zeros((b, 2)), start_clearance=np.full(b, 2.0), status=np.zeros((b, 1), int),
-        reused=np.zeros((b, 1), bool), iterations=zeros, beliefs=None,
+        reused=np.zeros((b, 1), bool), iterations=zeros, contact=contact,
+        contact_perceived=np.ones(b, bool) if perceived is None else np.asarray(perceived),
+        beliefs=None,
     )
 
 
 def test_table_metrics_on_hand_made_episodes():
     executed = np.array([[1, 1, 1, 0], [1, 1, 1, 1], [1, 1, 0, 0], [1, 1, 1, 1]], bool)
     risk = np.array([[1e-3, 2e-3, 3e-3, 9.0], [0.0, 0.02, 0.0, 0.0], [0.5, 0.5, 9.0, 9.0], [0.0, 0.0, 0.0, 0.004]])
-    ep = _episodes([False, False, True, False], [True, True, False, False], risk, executed, [10.0, 20.0, 5.0, 7.0])
+    ep = _episodes([False, False, True, False], [True, True, False, False], risk, executed, [10.0, 20.0, 5.0, 7.0],
+                   contact_lon=[0.0, -1.0, -2.0, 0.0], perceived=[False, False, False, False])
     m = M.summarize(ep, p_safe=0.99, dt=0.1)
     assert m["succ_1"]["value"] == 0.75 and m["succ_2"]["value"] == 0.5 and m["succ_3"]["value"] == 0.25
     np.testing.assert_allclose(m["risk_max"]["value"], np.mean([3e-3, 0.02, 0.5, 0.004]))
@@ -205,6 +209,28 @@ def test_table_metrics_on_hand_made_episodes():
     assert m["n_waypoints"]["value"] == 3.5 and m["length"]["value"] == 15.0  # over the succ_2 trials
     assert m["collision_rate"]["value"] == 0.25 and m["collision_bound"]["value"] == pytest.approx(0.01)
     assert m["min_clearance"]["value"] == 1.0
+    assert m["hit_from_behind"]["value"] == 1.0 and m["hit_unperceived"]["value"] == 1.0  # of the one collision
+    assert m["hit_from_behind"]["n"] == 1
+
+
+def test_contact_of_names_the_vehicle_hit_and_whether_it_was_believed():
+    sc = sample(jax.random.key(5), ScenarioConfig())
+    ego = np.asarray(sc.ego_state)
+    heading = np.array([np.cos(ego[2]), np.sin(ego[2])])
+    boxes = np.asarray(sc.vehicles.boxes).copy()
+    boxes[0, :2] = ego[:2] - 3.0 * heading  # 3 m behind: overlapping the ego's rear
+    boxes[0, 6] = ego[2]
+    sc = sc.replace(vehicles=sc.vehicles.replace(boxes=jnp.asarray(boxes), valid=sc.vehicles.valid.at[0].set(True),
+                                                 speed=sc.vehicles.speed.at[0].set(7.0)))
+    state = env.init(sc, jax.random.key(0), ENV)
+    assert bool(state.collided)
+    cfg = PerceptionConfig(mode="ground_truth")
+    belief = make_perceive(cfg)(jax.random.key(1), sc)
+    contact, perceived = cl.contact_of(state, belief, 0.0, 2.5)
+    np.testing.assert_allclose(np.asarray(contact), [-3.0, 0.0, 7.0], atol=1e-4)
+    assert bool(perceived)
+    moved = belief.replace(centre=belief.centre + 10.0)
+    assert not bool(cl.contact_of(state, moved, 0.0, 2.5)[1])
 
 
 @pytest.mark.parametrize("k,n", [(0, 10), (3, 10), (50, 400), (400, 400)])
