@@ -5,6 +5,8 @@
   detector in the loop, the paper's Table I and the beyond-paper metrics printed and
   written to ``--out`` (``table.md``, ``results.json``, ``results.csv``, figures);
   ``--config configs/eval/sweep.py`` is the large surrogate sweep.
+- ``python -m eval compare A B``: two closed-loop outputs (``results.json`` of each
+  ``--out``) side by side, e.g. the detector against the surrogate on the same scenarios.
 - ``python -m eval detector ...``: the detection evaluation (``eval/detector.py``).
 - ``python -m eval scene``: one simulated scene and its LiDAR scan, ``scene.png``.
 """
@@ -51,6 +53,34 @@ def closed_loop(argv: list[str]) -> int:
                       "device": str(jax.devices()[0]), "devices": jax.device_count(),
                       "episodes": {s: {p: m["succ_1"]["n"] for p, m in r.items()} for s, r in results.items()}},
                      indent=2))
+    return 0
+
+
+def compare(argv: list[str]) -> int:
+    from jaxav.evaluation import metrics
+
+    parser = argparse.ArgumentParser(prog="python -m eval compare",
+                                     description="Two closed-loop evaluations side by side (Markdown).")
+    parser.add_argument("a", help="output folder of the first evaluation (holds results.json)")
+    parser.add_argument("b", help="output folder of the second evaluation")
+    parser.add_argument("--names", nargs=2, default=None, metavar=("A", "B"), help="column labels (default: folders)")
+    parser.add_argument("--out", default=None, help="also write the table to this Markdown file")
+    args = parser.parse_args(argv)
+    results = []
+    for folder in (args.a, args.b):
+        path = pathlib.Path(folder) / "results.json"
+        try:
+            results.append(json.loads(path.read_text())["results"])
+        except (OSError, ValueError, KeyError) as e:
+            parser.error(f"{path}: not a closed-loop results file ({type(e).__name__}: {e})")
+    names = tuple(args.names) if args.names else (pathlib.Path(args.a).name, pathlib.Path(args.b).name)
+    table = metrics.comparison_table(results[0], results[1], names)
+    if table.count("\n") < 2:
+        parser.error(f"{args.a} and {args.b} share no (set, planner) row")
+    if args.out:
+        pathlib.Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        pathlib.Path(args.out).write_text(table + "\n")
+    print(table)
     return 0
 
 
@@ -106,6 +136,8 @@ def main(argv: list[str] | None = None) -> int:
         return detector.main(argv[1:])
     if argv[:1] == ["scene"]:
         return scene(argv[1:])
+    if argv[:1] == ["compare"]:
+        return compare(argv[1:])
     return closed_loop(argv)
 
 

@@ -90,3 +90,28 @@ def test_scene_rejects_a_bad_override_with_a_usage_error(capsys):
         main(["scene", "--set", "num_lanes=1"])
     assert exit_info.value.code == 2
     assert "ScenarioConfig.num_lanes=1" in capsys.readouterr().err
+
+
+def test_compare_puts_two_evaluations_side_by_side(tmp_path, capsys):
+    def cell(value, n=4):
+        return {"value": value, "lo": value, "hi": value, "n": n}
+
+    def summary(collision):
+        keys = ("succ_1", "succ_2", "succ_3", "risk_max", "risk_avg", "min_clearance")
+        return {k: cell(0.5) for k in keys} | {"collision_rate": cell(collision)}
+
+    for name, rate in (("det", 0.25), ("sur", 0.5)):
+        (tmp_path / name).mkdir()
+        results = {"t1": {"pu_rrt": summary(rate)}, "all": {"pu_rrt": summary(rate)}}
+        if name == "sur":
+            results["t2"] = {"pu_rrt": summary(0.0)}  # in one of them only: left out
+        (tmp_path / name / "results.json").write_text(json.dumps({"results": results}))
+    out = tmp_path / "compare.md"
+    assert main(["compare", str(tmp_path / "det"), str(tmp_path / "sur"), "--out", str(out)]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert "collision % det | collision % sur" in lines[0] and len(lines) == 4
+    assert lines[2].startswith("| t1 | pu_rrt | 4 / 4 | 25.0 | 50.0 | 50.0 | 50.0 |")
+    assert out.read_text().strip().splitlines() == lines
+    with pytest.raises(SystemExit) as exit_info:
+        main(["compare", str(tmp_path / "det"), str(tmp_path / "missing")])
+    assert exit_info.value.code == 2 and "missing/results.json" in capsys.readouterr().err

@@ -151,3 +151,26 @@ def format_table(results: dict[str, dict[str, dict[str, dict[str, float]]]], col
             cells = [_cell(m[key], scale, interval) for key, _, scale in columns]
             lines.append(f"| {set_name} | {planner} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
+
+
+COMPARE_COLUMNS = (
+    ("collision_rate", "collision %", 100.0), ("succ_2", "succ_2 %", 100.0), ("succ_3", "succ_3 %", 100.0),
+    ("risk_max", "Risk-max", 1.0), ("risk_avg", "Risk-avg", 1.0), ("min_clearance", "min clearance m", 1.0),
+)
+
+
+def comparison_table(a: dict, b: dict, names: tuple[str, str], columns=COMPARE_COLUMNS) -> str:
+    """A Markdown table of two evaluations ``a`` and ``b`` (``results[set][planner]``
+    as ``format_table`` takes them) side by side, each metric of ``columns`` as ``a``
+    then ``b``, for the (set, planner) rows both hold, with their episode counts."""
+    header = "| set | planner | episodes | " + " | ".join(f"{c[1]} {n}" for c in columns for n in names) + " |"
+    lines = [header, "|" + "---|" * (3 + 2 * len(columns))]
+    for set_name, planners in a.items():
+        for planner, ma in planners.items():
+            mb = b.get(set_name, {}).get(planner)
+            if mb is None:
+                continue
+            cells = [_cell(m[key], scale, False) for key, _, scale in columns for m in (ma, mb)]
+            count = f"{ma['succ_1']['n']} / {mb['succ_1']['n']}"
+            lines.append(f"| {set_name} | {planner} | {count} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
