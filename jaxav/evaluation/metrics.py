@@ -17,8 +17,9 @@ of the scenario, the motion noise and the perception), compared with the bound
 ``time_to_goal`` (s, over the arrived trials), ``off_road``, the planning cycles'
 outcomes, and two causes of the collisions (over the collided trials):
 ``hit_from_behind`` (the vehicle hit had its centre behind the ego's: the traffic ran
-into the ego) and ``hit_unperceived`` (the last cycle's beliefs did not hold it). Every figure comes with a 95% confidence interval: Wilson's for
-proportions, the normal approximation of the mean otherwise.
+into the ego) and ``hit_unperceived`` (the last cycle's beliefs did not hold it).
+Every figure comes with a 95% confidence interval: Wilson's for proportions, the
+normal approximation of the mean otherwise.
 """
 
 from __future__ import annotations
