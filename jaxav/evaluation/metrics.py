@@ -15,9 +15,12 @@ of the scenario, the motion noise and the perception), compared with the bound
 ``1 - p_safe`` that the planner's chance constraint promises per waypoint;
 ``min_clearance`` (m, mean over trials of the smallest distance to any vehicle),
 ``time_to_goal`` (s, over the arrived trials), ``off_road``, the planning cycles'
-outcomes, and two causes of the collisions (over the collided trials):
+outcomes, and the circumstances of the collisions (over the collided trials):
 ``hit_from_behind`` (the vehicle hit had its centre behind the ego's: the traffic ran
-into the ego) and ``hit_unperceived`` (the last cycle's beliefs did not hold it).
+into the ego), ``hit_unperceived`` (the last cycle's beliefs did not hold it),
+``hit_on_fallback`` / ``hit_without_path`` (the cycle of the collision tracked a path
+that misses the goal / had no path because its start violated a constraint) and
+``hit_first_cycle`` (within the first cycle).
 Every figure comes with a 95% confidence interval: Wilson's for proportions, the
 normal approximation of the mean otherwise.
 """
@@ -68,6 +71,8 @@ def episode_outcomes(ep: Episodes, p_safe: float, dt: float) -> dict[str, np.nda
     executed = np.asarray(ep.executed)
     risk = np.where(executed, np.asarray(ep.risk), 0.0)
     steps = np.maximum(executed.sum(1), 1)
+    status = np.asarray(ep.status)
+    cycle = (steps - 1) // (executed.shape[1] // status.shape[1])  # the planning cycle of the last step taken
     succ_1 = ~np.asarray(ep.collided)
     succ_2 = succ_1 & np.asarray(ep.reached)
     max_risk = risk.max(1)
@@ -87,6 +92,8 @@ def episode_outcomes(ep: Episodes, p_safe: float, dt: float) -> dict[str, np.nda
         "collided": np.asarray(ep.collided),
         "hit_from_behind": np.asarray(ep.contact)[:, 0] < 0.0,
         "hit_unperceived": ~np.asarray(ep.contact_perceived),
+        "last_status": status[np.arange(status.shape[0]), cycle],
+        "last_cycle": cycle,
     }
 
 
@@ -109,6 +116,9 @@ def summarize(ep: Episodes, p_safe: float, dt: float) -> dict[str, dict[str, flo
         "off_road": proportion(o["off_road"]),
         "hit_from_behind": proportion(o["hit_from_behind"][o["collided"]]),
         "hit_unperceived": proportion(o["hit_unperceived"][o["collided"]]),
+        "hit_on_fallback": proportion(o["last_status"][o["collided"]] == PlanResult.FALLBACK),
+        "hit_without_path": proportion(o["last_status"][o["collided"]] == PlanResult.START_INFEASIBLE),
+        "hit_first_cycle": proportion(o["last_cycle"][o["collided"]] == 0),
         "cycles_reached": proportion(status[planned] == PlanResult.REACHED),
         "cycles_fallback": proportion(status[planned] == PlanResult.FALLBACK),
         "cycles_start_infeasible": proportion(status[planned] == PlanResult.START_INFEASIBLE),
@@ -126,8 +136,12 @@ TABLE_COLUMNS = (
 BEYOND_COLUMNS = (
     ("collision_rate", "collision % [95% CI]", 100.0), ("min_clearance", "min clearance m", 1.0),
     ("time_to_goal", "time to goal s", 1.0), ("off_road", "off road %", 100.0),
-    ("cycles_fallback", "fallback cycles %", 100.0), ("hit_from_behind", "of collisions: hit from behind %", 100.0),
-    ("hit_unperceived", "of collisions: not perceived %", 100.0),
+    ("cycles_fallback", "fallback cycles %", 100.0),
+)
+COLLISION_COLUMNS = (
+    ("collision_rate", "collision % [95% CI]", 100.0), ("hit_from_behind", "hit from behind %", 100.0),
+    ("hit_unperceived", "not perceived %", 100.0), ("hit_on_fallback", "on a fallback path %", 100.0),
+    ("hit_without_path", "with no path (start infeasible) %", 100.0), ("hit_first_cycle", "in the first cycle %", 100.0),
 )
 
 

@@ -234,7 +234,8 @@ def write_outputs(cfg: EvalConfig, results: dict, out: pathlib.Path) -> None:
     """``table.md``, ``results.json`` and ``results.csv`` of ``results``."""
     table = "## Table I (paper layout)\n\n" + metrics.format_table(results) + "\n\n"
     table += "## Beyond the paper (95% intervals)\n\n" + metrics.format_table(results, metrics.BEYOND_COLUMNS, True)
-    table += "\n"
+    table += "\n\n## Collisions and their circumstances (shares of the collided episodes)\n\n"
+    table += metrics.format_table(results, metrics.COLLISION_COLUMNS) + "\n"
     (out / "table.md").write_text(table)
     record = {"config": checkpoint.config_to_dict(cfg), "results": results}
     (out / "results.json").write_text(json.dumps(record, indent=2, default=float) + "\n")

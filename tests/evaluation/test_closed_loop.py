@@ -211,6 +211,7 @@ def test_table_metrics_on_hand_made_episodes():
     assert m["min_clearance"]["value"] == 1.0
     assert m["hit_from_behind"]["value"] == 1.0 and m["hit_unperceived"]["value"] == 1.0  # of the one collision
     assert m["hit_from_behind"]["n"] == 1
+    assert m["hit_on_fallback"]["value"] == 0.0 and m["hit_first_cycle"]["value"] == 1.0  # status REACHED, one cycle
 
 
 def test_contact_of_names_the_vehicle_hit_and_whether_it_was_believed():
