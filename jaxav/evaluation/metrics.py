@@ -139,7 +139,7 @@ BEYOND_COLUMNS = (
     ("cycles_fallback", "fallback cycles %", 100.0),
 )
 COLLISION_COLUMNS = (
-    ("collision_rate", "collision % [95% CI]", 100.0), ("hit_from_behind", "hit from behind %", 100.0),
+    ("collision_rate", "collision %", 100.0), ("hit_from_behind", "hit from behind %", 100.0),
     ("hit_unperceived", "not perceived %", 100.0), ("hit_on_fallback", "on a fallback path %", 100.0),
     ("hit_without_path", "with no path (start infeasible) %", 100.0), ("hit_first_cycle", "in the first cycle %", 100.0),
 )
