@@ -1,5 +1,6 @@
 """The README's main job, ``python -m eval``: the closed loop on a tiny configuration
-(tables, CSV, JSON, figures), its configuration errors, and ``python -m eval scene``."""
+(tables, CSV, JSON, figures, resuming from saved chunks), chunk naming, its
+configuration errors, ``python -m eval compare`` and ``python -m eval scene``."""
 
 import csv
 import dataclasses
@@ -88,6 +89,20 @@ def test_scene_rejects_a_bad_override_with_a_usage_error(capsys):
         main(["scene", "--set", "num_lanes=1"])
     assert exit_info.value.code == 2
     assert "ScenarioConfig.num_lanes=1" in capsys.readouterr().err
+
+
+def test_inputs_digest_follows_the_model_file_the_perception_reads(tmp_path):
+    cfg = load_config("configs/eval/tiny.py")
+    surrogate = dataclasses.replace(cfg, loop=dataclasses.replace(
+        cfg.loop, perception=dataclasses.replace(cfg.loop.perception, mode="surrogate")))
+    (tmp_path / "surrogate.npz").write_bytes(b"one")
+    (tmp_path / "params.bin").write_bytes(b"not read by the surrogate")
+    first = sweep.inputs_digest(surrogate, tmp_path)
+    (tmp_path / "params.bin").write_bytes(b"changed")
+    assert sweep.inputs_digest(surrogate, tmp_path) == first
+    (tmp_path / "surrogate.npz").write_bytes(b"two")
+    assert sweep.inputs_digest(surrogate, tmp_path) != first
+    assert sweep.inputs_digest(cfg, None) not in {first, sweep.inputs_digest(surrogate, tmp_path)}  # ground truth
 
 
 def test_compare_puts_two_evaluations_side_by_side(tmp_path, capsys):
