@@ -178,8 +178,7 @@ def contact_of(state: env.EnvState, belief: ObstacleBelief, time: jax.Array, rad
     whether a valid belief moved ``time`` s with its velocity lies within ``radius`` m of
     it."""
     sc = state.scenario
-    gap = jax.vmap(lambda b: geometry.bev_box_distance(sc.ego_box, b))(sc.vehicles.boxes)
-    hit = jnp.argmin(jnp.where(sc.vehicles.valid, gap, jnp.inf))
+    hit = jnp.argmin(env.vehicle_gaps(sc))
     box = sc.vehicles.boxes[hit]
     rel = geometry.transform_poses(box[jnp.array([0, 1, 6])], sc.ego_state[:3])
     predicted = belief.centre + belief.velocity * time

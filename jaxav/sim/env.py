@@ -70,11 +70,17 @@ class EnvState:
     distance_travelled: jax.Array  # [] m, path length of the executed trajectory
 
 
+def vehicle_gaps(scenario: Scenario) -> jax.Array:
+    """``[V]`` m: the BEV distance from the ego box to each vehicle (0 where they
+    overlap, inf for invalid slots)."""
+    gap = jax.vmap(lambda b: geometry.bev_box_distance(scenario.ego_box, b))(scenario.vehicles.boxes)
+    return jnp.where(scenario.vehicles.valid, gap, jnp.inf)
+
+
 def clearance(scenario: Scenario) -> jax.Array:
     """``[]`` m: the BEV distance from the ego box to the nearest valid vehicle (0 when
     they overlap, inf without vehicles)."""
-    gap = jax.vmap(lambda b: geometry.bev_box_distance(scenario.ego_box, b))(scenario.vehicles.boxes)
-    return jnp.min(jnp.where(scenario.vehicles.valid, gap, jnp.inf))
+    return jnp.min(vehicle_gaps(scenario))
 
 
 def goal_distance(scenario: Scenario) -> jax.Array:
