@@ -89,7 +89,6 @@ def episode_outcomes(ep: Episodes, p_safe: float, dt: float) -> dict[str, np.nda
         "time": np.asarray(ep.steps) * dt,
         "off_road": np.asarray(ep.off_road),
         "reached": np.asarray(ep.reached),
-        "collided": np.asarray(ep.collided),
         "hit_from_behind": np.asarray(ep.contact)[:, 0] < 0.0,
         "hit_unperceived": ~np.asarray(ep.contact_perceived),
         "last_status": status[np.arange(status.shape[0]), cycle],
@@ -102,6 +101,7 @@ def summarize(ep: Episodes, p_safe: float, dt: float) -> dict[str, dict[str, flo
     o = episode_outcomes(ep, p_safe, dt)
     status = np.asarray(ep.status)
     planned = status >= 0
+    collided = ~o["succ_1"]
     out = {
         "succ_1": proportion(o["succ_1"]),
         "succ_2": proportion(o["succ_2"]),
@@ -110,15 +110,15 @@ def summarize(ep: Episodes, p_safe: float, dt: float) -> dict[str, dict[str, flo
         "risk_avg": mean(o["mean_risk"]),
         "n_waypoints": mean(o["n_waypoints"][o["succ_2"]]),
         "length": mean(o["length"][o["succ_2"]]),
-        "collision_rate": proportion(~o["succ_1"]),
+        "collision_rate": proportion(collided),
         "min_clearance": mean(o["min_clearance"][np.isfinite(o["min_clearance"])]),
         "time_to_goal": mean(o["time"][o["reached"]]),
         "off_road": proportion(o["off_road"]),
-        "hit_from_behind": proportion(o["hit_from_behind"][o["collided"]]),
-        "hit_unperceived": proportion(o["hit_unperceived"][o["collided"]]),
-        "hit_on_fallback": proportion(o["last_status"][o["collided"]] == PlanResult.FALLBACK),
-        "hit_without_path": proportion(o["last_status"][o["collided"]] == PlanResult.START_INFEASIBLE),
-        "hit_first_cycle": proportion(o["last_cycle"][o["collided"]] == 0),
+        "hit_from_behind": proportion(o["hit_from_behind"][collided]),
+        "hit_unperceived": proportion(o["hit_unperceived"][collided]),
+        "hit_on_fallback": proportion(o["last_status"][collided] == PlanResult.FALLBACK),
+        "hit_without_path": proportion(o["last_status"][collided] == PlanResult.START_INFEASIBLE),
+        "hit_first_cycle": proportion(o["last_cycle"][collided] == 0),
         "cycles_reached": proportion(status[planned] == PlanResult.REACHED),
         "cycles_fallback": proportion(status[planned] == PlanResult.FALLBACK),
         "cycles_start_infeasible": proportion(status[planned] == PlanResult.START_INFEASIBLE),
