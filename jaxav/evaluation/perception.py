@@ -98,10 +98,14 @@ def select_points(
     return jnp.where(ok[:, None], points[index], 0.0), ok
 
 
+def view_yaws(cfg: PerceptionConfig) -> tuple[float, ...]:
+    """The sensor views of ``cfg``: ``VIEW_YAWS``, the front one only without ``cfg.surround``."""
+    return VIEW_YAWS[: 1 + cfg.surround]
+
+
 def view_poses(ego_pose: jax.Array, cfg: PerceptionConfig) -> jax.Array:
-    """``[S, 3]`` world poses of the sensor views (``VIEW_YAWS``; the front one only
-    without ``cfg.surround``) of the ego at ``ego_pose [3]``."""
-    yaws = jnp.asarray(VIEW_YAWS[: 1 + cfg.surround])
+    """``[S, 3]`` world poses of the sensor views (``view_yaws``) of the ego at ``ego_pose [3]``."""
+    yaws = jnp.asarray(view_yaws(cfg))
     return jnp.concatenate([jnp.broadcast_to(ego_pose[:2], (yaws.shape[0], 2)), ego_pose[2] + yaws[:, None]], -1)
 
 
@@ -175,7 +179,7 @@ def make_perceive(
     def detector(key: jax.Array, scenario: Scenario) -> ObstacleBelief:
         k_scan, k_points, k_dropout = jax.random.split(key, 3)
         scan = lidar.scan(k_scan, scenario, cfg.lidar)
-        yaws = VIEW_YAWS[: 1 + cfg.surround]
+        yaws = view_yaws(cfg)
         views = jnp.stack([view_points(scan.points, yaw) for yaw in yaws])  # [S, R, 4]
         points, valid = jax.vmap(lambda k, p: select_points(k, p, scan.valid, model.cfg.num_points, cfg.point_range,
                                                             cfg.far_depth))(jax.random.split(k_points, len(yaws)), views)
