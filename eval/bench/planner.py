@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import concurrent.futures
+import dataclasses
 import os
 import statistics
 import time
@@ -78,7 +79,7 @@ def _summary(results: PlanResult) -> dict:
     }
 
 
-def _single(cfg, keys, problems, n: int, repeats: int) -> tuple[dict, list[float]]:
+def _single(cfg, keys, problems, n: int, repeats: int) -> dict:
     plan = jax.jit(make_planner(cfg))
     take = [jax.tree.map(lambda x, i=i: x[i], (keys, problems)) for i in range(n)]
     t0 = time.perf_counter()
@@ -94,7 +95,7 @@ def _single(cfg, keys, problems, n: int, repeats: int) -> tuple[dict, list[float
         "p90_ms": float(np.percentile(latencies, 90)),
         "mean_ms": statistics.fmean(latencies),
         "max_ms": max(latencies),
-    }, latencies
+    }
 
 
 def _throughput(cfg, keys, problems, repeats: int) -> tuple[dict, PlanResult]:
@@ -126,22 +127,30 @@ def _throughput(cfg, keys, problems, repeats: int) -> tuple[dict, PlanResult]:
     return out, results
 
 
-def _baseline(cfg, keys, problems, jax_results: PlanResult, jax_latencies: list[float], n: int) -> dict | None:
-    """The NumPy baseline on the first ``n`` scenes, with the JAX planner's samples."""
+def _baseline(cfg, keys, problems, n: int, repeats: int) -> dict | None:
+    """The NumPy baseline on the first ``n`` scenes, with the JAX planner's samples,
+    against the JAX planner on the same scenes; both in the paper's form of ``cfg``
+    (``BaselinePlanner.PAPER``: no stop check, no prediction growth), the algorithm the
+    baseline implements."""
     if n == 0:
         return None
-    planner, ms, same_tree = BaselinePlanner(cfg), [], 0
+    paper = dataclasses.replace(cfg, **BaselinePlanner.PAPER)
+    plan = jax.jit(make_planner(paper))
+    planner, ms, jax_ms, same_tree = BaselinePlanner(paper), [], [], 0
     for i in range(n):
         problem = jax.tree.map(lambda x, i=i: x[i], problems)
-        samples = np.asarray(sample_targets(keys[i], problem, risk.kept_obstacles(problem.obstacles, cfg), cfg))
+        result = jax.block_until_ready(plan(keys[i], problem))
+        jax_ms.append(1e3 * _fastest(lambda: jax.block_until_ready(plan(keys[i], problem)), repeats))
+        samples = np.asarray(sample_targets(keys[i], problem, risk.kept_obstacles(problem.obstacles, paper), paper))
         host = jax.device_get(problem)
         t0 = time.perf_counter()
         out = planner.plan(host, samples)
         ms.append(1e3 * (time.perf_counter() - t0))
-        same_tree += out["num_nodes"] == int(jax_results.tree.num_nodes[i])
-    jax_ms = statistics.median(jax_latencies[:n])
-    return {"scenes": n, "median_ms": statistics.median(ms), "jax_median_ms_same_scenes": jax_ms,
-            "speedup": statistics.median(ms) / jax_ms, "same_node_count_as_jax": f"{same_tree}/{n}"}
+        same_tree += out["num_nodes"] == int(result.tree.num_nodes)
+    jax_median = statistics.median(jax_ms)
+    return {"config": BaselinePlanner.PAPER, "scenes": n, "median_ms": statistics.median(ms),
+            "jax_median_ms_same_scenes": jax_median, "speedup": statistics.median(ms) / jax_median,
+            "same_node_count_as_jax": f"{same_tree}/{n}"}
 
 
 def run(args: argparse.Namespace) -> dict:
@@ -151,12 +160,12 @@ def run(args: argparse.Namespace) -> dict:
     n = max(args.batch, args.scenes)
     problems = bench_problems(key_scenes, n, cfg)
     keys = jax.random.split(key_plans, n)
-    single, latencies = _single(cfg, keys, problems, args.scenes, args.repeats)
+    single = _single(cfg, keys, problems, args.scenes, args.repeats)
     batch_keys, batch_problems = keys[:args.batch], jax.tree.map(lambda x: x[:args.batch], problems)
     throughput, batch_results = _throughput(cfg, batch_keys, batch_problems, args.repeats)
     best = max(v["plans_per_s"] for v in throughput.values())
 
-    numpy_baseline = _baseline(cfg, keys, problems, batch_results, latencies, args.baseline_scenes)
+    numpy_baseline = _baseline(cfg, keys, problems, args.baseline_scenes, args.repeats)
     variants = {}
     for name in ("pu_rrt", "cc_rrt", "cl_rrt"):
         vcfg = load_config(f"configs/planner/{name}.py")

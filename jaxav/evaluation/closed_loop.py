@@ -45,10 +45,20 @@ from jaxav.planning.pu_rrt import make_replanner
 from jaxav.planning.steer import tracking_errors
 from jaxav.planning.types import ObstacleBelief, Path, PlanResult, Problem
 from jaxav.evaluation.perception import PerceptionConfig
-from jaxav.sim import dynamics, env
-from jaxav.sim.scenario import Scenario
+from jaxav.planning.stopping import stop_control
+from jaxav.sim import dynamics, env, escape
+from jaxav.sim.escape import EscapeConfig
+from jaxav.sim.scenario import Road, Scenario
 
 Perceive = Callable[[jax.Array, Scenario], ObstacleBelief]
+
+FAULTS = ("none", "unavoidable_start", "hit_in_lane", "ran_into_ahead", "swung_alongside", "cut_in_front")
+# Episodes.fault: no collision; a start no escape manoeuvre saves; hit while stopped in or keeping its lane by a
+# vehicle not ahead of it; ran into a vehicle ahead in line; swung into one alongside; cut in front of one behind.
+EGO_AT_FAULT = ("ran_into_ahead", "swung_alongside", "cut_in_front")
+KEPT_LANE_S = 2.0  # s the ego must have kept one lane for a hit not to be its fault
+LANE_TOLERANCE = 0.3  # m the ego box may overhang its lane and still count as keeping it
+STOPPED_SPEED = 0.5  # m/s
 
 
 @dataclasses.dataclass(frozen=True)
@@ -59,10 +69,11 @@ class ClosedLoopConfig:
     perception: PerceptionConfig = PerceptionConfig()
     planner: PlannerConfig = PlannerConfig()
     judge: PlannerConfig = PlannerConfig()  # whose uncertainty model scores the waypoint risk (PU-RRT's)
-    replan_every: int = 10  # steps executed per planning cycle (1 s)
+    replan_every: int = 5  # steps executed per planning cycle (0.5 s)
     lookahead: int = 5  # waypoints between the nearest one and the steering target
     stopping_decel: float = 3.0  # m/s^2, braking towards the end of a path that misses the goal
     group_size: int = 1  # episodes vmapped together (1: a sequential map, best on a CPU)
+    escape: EscapeConfig = EscapeConfig()  # the oracle of unavoidable starts (jaxav.sim.escape)
 
     def __post_init__(self):
         check_fields(self, [
@@ -98,6 +109,8 @@ class Episodes:
     iterations: jax.Array  # [C] int32 tree samples processed
     contact: jax.Array  # [3] after a collision: the vehicle hit, (lon, lat) m of its centre in the ego frame and its speed m/s
     contact_perceived: jax.Array  # [] bool, after a collision: the last cycle's beliefs held the vehicle hit
+    savable: jax.Array  # [] bool, some escape manoeuvre saves the start (jaxav.sim.escape)
+    fault: jax.Array  # [] int32, the kind of collision: FAULTS index (0 without one)
     beliefs: ObstacleBelief  # [C, K] the beliefs of each cycle (for figures)
 
 
@@ -125,8 +138,8 @@ def load_episodes(path: str | os.PathLike) -> tuple[Episodes, dict[str, float]]:
     return Episodes(**fields, beliefs=belief), extra
 
 
-def track(ego: jax.Array, path: Path, stop_at_end: jax.Array, prev_errors: jax.Array, cfg: ClosedLoopConfig
-          ) -> tuple[jax.Array, jax.Array]:
+def track(ego: jax.Array, path: Path, stop_at_end: jax.Array, prev_errors: jax.Array, road: Road,
+          cfg: ClosedLoopConfig) -> tuple[jax.Array, jax.Array]:
     """The tracking controller: control ``[2]`` and tracking errors ``[2]`` that follow
     the reference ``path`` from the true state ``ego [4]``. Steering: the PD law of the
     planner's steering (``PlannerConfig.kp_heading``, ``kd_heading``) on the heading
@@ -134,9 +147,11 @@ def track(ego: jax.Array, path: Path, stop_at_end: jax.Array, prev_errors: jax.A
     far beyond the last waypoint along its heading); speed: the planner's speed
     loop towards the next waypoint's speed, capped when ``stop_at_end`` (a path that
     does not reach the goal) so that the ego comes to rest at the path's end with a
-    deceleration of ``stopping_decel``; to rest without a path (a stop in lane, which the
-    traffic behind brakes for). ``prev_errors`` are the
-    errors of the previous step (the D term); pass this step's own on a first step."""
+    deceleration of ``stopping_decel``. Without a path it drives the planner's stopping
+    manoeuvre (``stopping.stop_control``: braking towards the centre of the lane on
+    ``road`` that holds the ego), the one every node of the planner's tree was checked
+    to be able to execute safely. ``prev_errors`` are the errors of the previous step
+    (the D term); pass this step's own on a first step."""
     p = cfg.planner
     last = jnp.maximum(path.length - 1, 0)
     nearest = path.nearest(ego[:2])
@@ -151,9 +166,9 @@ def track(ego: jax.Array, path: Path, stop_at_end: jax.Array, prev_errors: jax.A
     v_ref = jnp.where(stop_at_end, jnp.minimum(v_ref, jnp.sqrt(2.0 * cfg.stopping_decel * ahead)), v_ref)
     errors = tracking_errors(ego, target)
     rate = geometry.wrap_angle(errors[0] - prev_errors[0]) / p.dt
-    steer = jnp.where(path.length > 0, p.kp_heading * errors[0] + p.kd_heading * rate, 0.0)
+    steer = p.kp_heading * errors[0] + p.kd_heading * rate
     control = dynamics.clip_control(jnp.stack([p.speed_gain * (v_ref - ego[3]), steer]), p.vehicle)
-    return control, errors
+    return jnp.where(path.length > 0, control, stop_control(ego, road, p)), errors
 
 
 def problem_of(state: env.EnvState, belief: ObstacleBelief, cfg: ClosedLoopConfig) -> Problem:
@@ -186,12 +201,48 @@ def contact_of(state: env.EnvState, belief: ObstacleBelief, time: jax.Array, rad
     return jnp.stack([rel[0], rel[1], sc.vehicles.speed[hit]]), perceived
 
 
+def in_one_lane(ego: jax.Array, size: jax.Array, road: Road) -> tuple[jax.Array, jax.Array]:
+    """``(inside [T], lane [T])`` of ego states ``[T, 4]`` with size ``[3]``: whether the
+    box lies within one lane (up to ``LANE_TOLERANCE``), and the lane of its centre."""
+    lane = jnp.clip(jnp.floor(ego[:, 1] / road.lane_width), 0, road.num_lanes - 1)
+    reach = 0.5 * (jnp.abs(jnp.sin(ego[:, 2])) * size[0] + jnp.abs(jnp.cos(ego[:, 2])) * size[1])
+    low, high = lane * road.lane_width - LANE_TOLERANCE, (lane + 1) * road.lane_width + LANE_TOLERANCE
+    return (ego[:, 1] - reach >= low) & (ego[:, 1] + reach <= high), lane
+
+
+def fault_of(final: env.EnvState, ego: jax.Array, savable: jax.Array, dt: float) -> jax.Array:
+    """``[]`` int32, the ``FAULTS`` index of an episode that ended in ``final`` after
+    executing the states ``ego [S + 1, 4]`` (the start first): 0 without a collision;
+    an unavoidable start when no escape manoeuvre saved it (``savable`` False); a hit
+    in lane when the ego had kept one lane for the last ``KEPT_LANE_S`` s (or was
+    stopped within one) and the vehicle hit is not ahead of it in line; otherwise, by
+    where the vehicle hit lies in the ego frame: ahead in line (lateral overlap of the
+    two widths), behind in line (the ego cut in front of it), or alongside."""
+    sc = final.scenario
+    hit = jnp.argmin(env.vehicle_gaps(sc))
+    box = sc.vehicles.boxes[hit]
+    rel = geometry.transform_poses(box[jnp.array([0, 1, 6])], sc.ego_state[:3])
+    in_line = jnp.abs(rel[1]) < 0.5 * (sc.ego_size[1] + box[4])
+    window = round(KEPT_LANE_S / dt)
+    index = jnp.arange(ego.shape[0])
+    recent = (index <= final.step) & (index >= final.step - window)
+    inside, lane = in_one_lane(ego, sc.ego_size, sc.road)
+    now = jnp.minimum(final.step, ego.shape[0] - 1)
+    kept = jnp.all(jnp.where(recent, inside & (lane == lane[now]), True))
+    stopped = (sc.ego_state[3] < STOPPED_SPEED) & inside[now]
+    kind = jnp.select(
+        [~final.collided, ~savable, (kept | stopped) & ~(in_line & (rel[0] > 0)), in_line & (rel[0] > 0), in_line],
+        [0, 1, 2, 3, 5], 4)
+    return kind.astype(jnp.int32)
+
+
 def make_judge(belief: ObstacleBelief, judge: PlannerConfig) -> Callable[..., jax.Array]:
     """``risk(ego [4], cov [3, 3], time, half [2]) -> []``: Eq. 22 at an executed pose with pose
     covariance ``cov`` and ego half extents ``half``, ``time`` s after ``belief`` was formed, under ``judge``'s
     uncertainty model (its kept obstacles and ``S_j``, computed once per belief)."""
     keep, s_j = risk_lib.kept_obstacles(belief, judge), risk_lib.obstacle_covariance(belief, judge)
-    return lambda ego, cov, time, half: risk_lib.pose_checks(ego[:3], cov, time, half, belief, s_j, keep)[0]
+    return lambda ego, cov, time, half: risk_lib.checks_with_prediction(ego[:3], cov, time, half, belief, s_j, keep,
+                                                                        judge)[0]
 
 
 def make_episode(cfg: ClosedLoopConfig, perceive: Perceive) -> Callable[[jax.Array, Scenario], Episodes]:
@@ -206,7 +257,7 @@ def make_episode(cfg: ClosedLoopConfig, perceive: Perceive) -> Callable[[jax.Arr
 
         def one(carry, k):
             state, errors = carry
-            control, errors = track(state.scenario.ego_state, path, stop_at_end, errors, cfg)
+            control, errors = track(state.scenario.ego_state, path, stop_at_end, errors, state.scenario.road, cfg)
             nxt = env.step(state, control, cfg.env)
             ego = nxt.scenario.ego_state
             cov = jnp.where(path.length > 0, path.covs[path.nearest(ego[:2])],
@@ -215,7 +266,7 @@ def make_episode(cfg: ClosedLoopConfig, perceive: Perceive) -> Callable[[jax.Arr
             row = (ego, ~state.done, jnp.where(state.done, 0.0, r), nxt.clearance)
             return (nxt, errors), row
 
-        errors = track(state.scenario.ego_state, path, stop_at_end, jnp.zeros(2), cfg)[1]  # no D kick on the first step
+        errors = track(state.scenario.ego_state, path, stop_at_end, jnp.zeros(2), state.scenario.road, cfg)[1]  # no D kick
         (state, _), rows = jax.lax.scan(one, (state, errors), jnp.arange(steps))
         return state, rows
 
@@ -253,8 +304,10 @@ def make_episode(cfg: ClosedLoopConfig, perceive: Perceive) -> Callable[[jax.Arr
         belief = jax.tree.map(lambda x: x[last], beliefs)
         contact, perceived = contact_of(final, belief, (final.step - last * steps) * cfg.env.dt,
                                         cfg.perception.association_radius)
+        ego = jnp.concatenate([start.scenario.ego_state[None], ego])
+        savable = escape.savable(scenario, cfg.env, cfg.escape)
         return Episodes(
-            ego=jnp.concatenate([start.scenario.ego_state[None], ego]),
+            ego=ego,
             executed=executed,
             risk=risk,
             clearance=gap,
@@ -270,6 +323,8 @@ def make_episode(cfg: ClosedLoopConfig, perceive: Perceive) -> Callable[[jax.Arr
             iterations=info[2],
             contact=jnp.where(final.collided, contact, 0.0),
             contact_perceived=final.collided & perceived,
+            savable=savable,
+            fault=fault_of(final, ego, savable, cfg.env.dt),
             beliefs=beliefs,
         )
 

@@ -21,6 +21,15 @@ into the ego), ``hit_unperceived`` (the last cycle's beliefs did not hold it),
 ``hit_on_fallback`` / ``hit_without_path`` (the cycle of the collision tracked a path
 that misses the goal / had no path because its start violated a constraint) and
 ``hit_first_cycle`` (within the first cycle).
+
+Fault (``closed_loop.fault_of``): each episode's start is tested by the escape oracle
+(``jaxav.sim.escape``); ``unavoidable_start`` is the share of starts no escape
+manoeuvre saves, ``savable_collision_rate`` the collision rate over the other
+episodes (the rate a planner answers for), ``ego_at_fault`` the share of those that
+end with the ego running into a vehicle ahead, swinging into one alongside or cutting
+in front of one behind, and ``fault_<kind>`` the shares of each kind among the
+collided episodes. ``paired`` compares two planners on the same episodes (McNemar's
+exact test on the discordant pairs).
 Every figure comes with a 95% confidence interval: Wilson's for proportions, the
 normal approximation of the mean otherwise.
 """
@@ -30,8 +39,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from scipy import stats
 
-from jaxav.evaluation.closed_loop import Episodes
+from jaxav.evaluation.closed_loop import EGO_AT_FAULT, FAULTS, Episodes
 from jaxav.planning.types import PlanResult
 
 Z95 = 1.959963984540054  # two-sided 95% normal quantile
@@ -93,6 +103,8 @@ def episode_outcomes(ep: Episodes, p_safe: float, dt: float) -> dict[str, np.nda
         "hit_unperceived": ~np.asarray(ep.contact_perceived),
         "last_status": status[np.arange(status.shape[0]), cycle],
         "last_cycle": cycle,
+        "savable": np.asarray(ep.savable),
+        "fault": np.asarray(ep.fault),
     }
 
 
@@ -123,7 +135,12 @@ def summarize(ep: Episodes, p_safe: float, dt: float) -> dict[str, dict[str, flo
         "cycles_fallback": proportion(status[planned] == PlanResult.FALLBACK),
         "cycles_start_infeasible": proportion(status[planned] == PlanResult.START_INFEASIBLE),
         "cycles_reused": proportion(np.asarray(ep.reused)[planned]),
+        "unavoidable_start": proportion(~o["savable"]),
+        "savable_collision_rate": proportion(collided[o["savable"]]),
+        "ego_at_fault": proportion(np.isin(o["fault"], [FAULTS.index(f) for f in EGO_AT_FAULT])[o["savable"]]),
     }
+    for index, kind in enumerate(FAULTS[1:], 1):
+        out[f"fault_{kind}"] = proportion(o["fault"][collided] == index)
     out["collision_bound"] = {"value": 1.0 - p_safe, "lo": 1.0 - p_safe, "hi": 1.0 - p_safe, "n": 0}
     return out
 
@@ -138,6 +155,11 @@ BEYOND_COLUMNS = (
     ("time_to_goal", "time to goal s", 1.0), ("off_road", "off road %", 100.0),
     ("cycles_fallback", "fallback cycles %", 100.0),
 )
+FAULT_COLUMNS = (
+    ("unavoidable_start", "unavoidable starts %", 100.0),
+    ("savable_collision_rate", "collision % of savable starts [95% CI]", 100.0),
+    ("ego_at_fault", "ego at fault % [95% CI]", 100.0),
+) + tuple((f"fault_{kind}", f"{kind.replace('_', ' ')} %", 100.0) for kind in FAULTS[1:])
 COLLISION_COLUMNS = (
     ("collision_rate", "collision %", 100.0), ("hit_from_behind", "hit from behind %", 100.0),
     ("hit_unperceived", "not perceived %", 100.0), ("hit_on_fallback", "on a fallback path %", 100.0),
@@ -188,4 +210,24 @@ def comparison_table(a: dict, b: dict, names: tuple[str, str], columns=COMPARE_C
             cells = [_cell(m[key], scale, False) for key, _, scale in columns for m in (ma, mb)]
             count = f"{ma['succ_1']['n']} / {mb['succ_1']['n']}"
             lines.append(f"| {set_name} | {planner} | {count} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def paired(a: np.ndarray, b: np.ndarray) -> dict[str, float]:
+    """Two planners' outcome flags ``[B]`` on the same episodes: the rates, the
+    discordant counts (``a`` only, ``b`` only) and McNemar's exact two-sided p-value
+    (a binomial test of the discordant pairs; 1 without any)."""
+    a, b = np.asarray(a, bool), np.asarray(b, bool)
+    only_a, only_b = int(np.sum(a & ~b)), int(np.sum(b & ~a))
+    p = stats.binomtest(only_a, only_a + only_b).pvalue if only_a + only_b else 1.0
+    return {"a": float(a.mean()), "b": float(b.mean()), "only_a": only_a, "only_b": only_b, "p_value": float(p),
+            "n": int(a.size)}
+
+
+def paired_table(rows: list[tuple[str, str, str, str, dict]]) -> str:
+    """A Markdown table of ``(set, outcome, planner a, planner b, paired(...))`` rows."""
+    lines = ["| set | outcome | a | b | a % | b % | only a | only b | McNemar p |", "|" + "---|" * 9]
+    for set_name, outcome, name_a, name_b, r in rows:
+        lines.append(f"| {set_name} | {outcome} | {name_a} | {name_b} | {100 * r['a']:.1f} | {100 * r['b']:.1f} | "
+                     f"{r['only_a']} | {r['only_b']} | {r['p_value']:.2g} |")
     return "\n".join(lines)

@@ -209,7 +209,7 @@ def run(cfg: EvalConfig, model_dir: str | pathlib.Path | None, out: str | pathli
             wall = sum(w for _, w in kept[planner.name])
             results.setdefault(POOLED, {})[planner.name] = _summary(ep, planner, wall, cfg)
     bar.close()
-    write_outputs(cfg, results, out)
+    write_outputs(cfg, results, out, paired_rows(cfg, kept))
     from jaxav.evaluation import plots  # matplotlib only when drawing
 
     index = [s.name for s in cfg.sets].index(figure_set)
@@ -230,14 +230,37 @@ def _summary(ep: closed_loop.Episodes, planner: PlannerConfig, wall: float, cfg:
     return summary
 
 
-def write_outputs(cfg: EvalConfig, results: dict, out: pathlib.Path) -> None:
-    """``table.md``, ``results.json`` and ``results.csv`` of ``results``."""
+def paired_rows(cfg: EvalConfig, kept: dict[str, list]) -> list[tuple[str, str, str, str, dict]]:
+    """``metrics.paired`` of the first planner against each other one on the same
+    episodes, per set (and pooled): collisions, and arrivals (``succ_2``)."""
+    first, rows = cfg.planners[0].name, []
+    names = [s.name for s in cfg.sets] + ([POOLED] if len(cfg.sets) > 1 else [])
+    for i, set_name in enumerate(names):
+        def outcome(planner):
+            runs = kept[planner][i:i + 1] if set_name != POOLED else kept[planner]
+            o = metrics.episode_outcomes(_concatenate([e for e, _ in runs]), 0.5, cfg.loop.env.dt)
+            return {"collision": ~o["succ_1"], "arrival": o["succ_2"]}
+        mine = outcome(first)
+        for other in cfg.planners[1:]:
+            theirs = outcome(other.name)
+            rows += [(set_name, k, first, other.name, metrics.paired(mine[k], theirs[k])) for k in mine]
+    return rows
+
+
+def write_outputs(cfg: EvalConfig, results: dict, out: pathlib.Path, paired: list | None = None) -> None:
+    """``table.md``, ``results.json`` and ``results.csv`` of ``results`` (and of the
+    ``paired_rows`` comparisons)."""
     table = "## Table I (paper layout)\n\n" + metrics.format_table(results) + "\n\n"
     table += "## Beyond the paper (95% intervals)\n\n" + metrics.format_table(results, metrics.BEYOND_COLUMNS, True)
     table += "\n\n## Collisions and their circumstances (shares of the collided episodes)\n\n"
     table += metrics.format_table(results, metrics.COLLISION_COLUMNS) + "\n"
+    table += "\n## Fault: unavoidable starts, collisions of the savable ones, the kinds of collision\n\n"
+    table += metrics.format_table(results, metrics.FAULT_COLUMNS, True) + "\n"
+    if paired:
+        table += "\n## Paired comparison on the same episodes\n\n" + metrics.paired_table(paired) + "\n"
     (out / "table.md").write_text(table)
-    record = {"config": checkpoint.config_to_dict(cfg), "results": results}
+    record = {"config": checkpoint.config_to_dict(cfg), "results": results,
+              "paired": [dict(zip(("set", "outcome", "a", "b"), r[:4]), **r[4]) for r in paired or []]}
     (out / "results.json").write_text(json.dumps(record, indent=2, default=float) + "\n")
     with open(out / "results.csv", "w", newline="") as f:
         writer = csv.writer(f)

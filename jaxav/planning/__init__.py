@@ -8,7 +8,7 @@ execution loop (Alg. 2). Problems hold arrays only (``Problem``, ``ObstacleBelie
 checks one on the host. Figures: ``jaxav.planning.plot`` (imports matplotlib).
 """
 
-from jaxav.planning import risk
+from jaxav.planning import risk, stopping
 from jaxav.planning.config import PlannerConfig
 from jaxav.planning.problem import (
     ProblemError, belief_from_boxes, pack_nearest, problem_from_scenario, validate_problem,
@@ -20,5 +20,5 @@ from jaxav.planning.types import ObstacleBelief, Path, PlanResult, PlanStats, Pr
 __all__ = [
     "ObstacleBelief", "Path", "PlanResult", "PlanStats", "PlannerConfig", "Problem", "ProblemError", "Tree",
     "belief_from_boxes", "make_batch_planner", "make_planner", "make_replanner", "pack_nearest", "problem_from_scenario",
-    "risk", "validate_problem",
+    "risk", "stopping", "validate_problem",
 ]

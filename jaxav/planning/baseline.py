@@ -22,9 +22,16 @@ def _wrap(a: float) -> float:
 
 
 class BaselinePlanner:
-    """``BaselinePlanner(cfg).plan(problem, samples)`` for one problem (NumPy leaves)."""
+    """``BaselinePlanner(cfg).plan(problem, samples)`` for one problem (NumPy leaves).
+    It is the paper's planner: no stop check, constant-velocity prediction without
+    growth, per-waypoint chance constraint (``PAPER``, the fields a config must have)."""
+
+    PAPER = {"stop_check": False, "prediction_accel_std": 0.0, "chance_bound": "waypoint"}
 
     def __init__(self, cfg: PlannerConfig):
+        other = {k: getattr(cfg, k) for k, v in self.PAPER.items() if getattr(cfg, k) != v}
+        if other:
+            raise ValueError(f"BaselinePlanner implements the paper's planner only, not {other}; use {self.PAPER}")
         self.cfg = cfg
         self.q = np.asarray(cfg.pose_noise, float)
 

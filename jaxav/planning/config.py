@@ -17,7 +17,10 @@ from __future__ import annotations
 import dataclasses
 import math
 
+from jaxav.config import check_fields
 from jaxav.sim.dynamics import VehicleParams
+
+CHANCE_BOUNDS = ("waypoint", "path")
 
 Matrix2 = tuple[tuple[float, float], tuple[float, float]]
 Matrix3 = tuple[tuple[float, float, float], tuple[float, float, float], tuple[float, float, float]]
@@ -62,6 +65,16 @@ class PlannerConfig:
     max_entropy: float = 0.6  # nats; a detection above both thresholds is a misdetection ...
     max_mutual_info: float = 0.1  # nats; ... and is dropped (inf disables the filter)
     min_existence: float = 0.0  # detections with a lower existence score are dropped
+    chance_bound: str = "waypoint"  # "waypoint": risk_t < 1 - p_safe per node (Eq. 23); "path": the sum from the root
+    prediction_accel_std: float = 0.25  # m/s^2; S_j(t) grows by its square t^4 / 4 along the heading (risk.py) ...
+    prediction_horizon: float = 3.0  # s ... up to this time, then stays
+    # Inevitable collision states (stopping.py): every node must be able to stop safely.
+    stop_check: bool = True  # each node's stopping manoeuvre is checked like a node (False: the paper's planner)
+    stop_decel: float = 4.0  # m/s^2, braking of the stopping manoeuvre
+    stop_points: int = 3  # poses checked along the manoeuvre, its rest pose not counted
+    stop_gain: float = 0.5  # rad steer per rad heading error towards the nearest lane centre
+    stop_preview: float = 1.5  # s of look-ahead of that heading (at least 5 m)
+    follower_decel: float = 4.0  # m/s^2 a vehicle behind in the ego's lane is assumed to brake with for a stop
     # Cost and heuristic (Eq. 24-26).
     k_cc: float = 1000.0  # weight of risk against time in the node cost
     expect_speed: float = 9.0  # m/s, for the time-to-go estimate
@@ -78,3 +91,11 @@ class PlannerConfig:
             raise ValueError(f"p_safe={self.p_safe} must lie in (0, 1)")
         if self.num_candidates < 1 or self.candidate_stride < 1 or self.max_nodes < 1:
             raise ValueError("num_candidates, candidate_stride and max_nodes must be positive")
+        check_fields(self, [
+            (self.chance_bound in CHANCE_BOUNDS, "chance_bound", f"must be one of {CHANCE_BOUNDS}"),
+            (self.prediction_accel_std >= 0.0, "prediction_accel_std", "must not be negative"),
+            (self.prediction_horizon > 0.0, "prediction_horizon", "must be positive"),
+            (self.stop_decel > 0.0, "stop_decel", "must be positive"),
+            (self.stop_points > 0, "stop_points", "must be positive"),
+            (self.follower_decel > 0.0, "follower_decel", "must be positive"),
+        ])

@@ -18,7 +18,7 @@ from jaxav.geometry import points_in_boxes, wrap_angle
 from jaxav.planning import risk as risk_lib
 from jaxav.planning import tree as tree_lib
 from jaxav.planning.config import PlannerConfig
-from jaxav.planning.steer import any_in_batch, extend
+from jaxav.planning.steer import any_in_batch, extend, node_checks
 from jaxav.planning.types import Path, PlanResult, PlanStats, Problem
 
 
@@ -149,7 +149,7 @@ def grow_tree(
     root, root_cov = problem.ego_state, problem.ego_cov
     root_risk, root_collision = risk_lib.pose_checks(root[:3], root_cov, 0.0, half, obs, obstacle_cov, keep)
     start_ok = (risk_lib.in_road(root[:3], half, problem.road) & ~root_collision
-                & ((root_risk < 1.0 - cfg.p_safe) | (not cfg.chance_constraint)))
+                & risk_lib.chance_ok(root_risk, 0.0, cfg))
     start_at_goal = jnp.sum((root[:2] - problem.goal) ** 2) <= problem.goal_radius**2
     tree = tree_lib.init(root, root_cov, root_risk, start_at_goal, cfg.max_nodes)
     samples = sample_targets(key, problem, keep, cfg)
@@ -270,18 +270,18 @@ def make_batch_planner(cfg: PlannerConfig, group_size: int = 1) -> Callable[[jax
 
 def check_path(path: Path, problem: Problem, cfg: PlannerConfig) -> tuple[jax.Array, jax.Array]:
     """Re-evaluates a path against ``problem``'s beliefs: per-waypoint risk ``[P]`` (Eq.
-    22, with the path's own covariances and times) and feasibility ``[P]`` (road,
-    collision, chance constraint; True on padding)."""
-    obs, half = problem.obstacles, problem.ego_half_extent
+    22, with the path's own covariances and times) and feasibility ``[P]``
+    (``steer.node_checks``: road, collision, chance constraint, stop; True on padding)."""
+    obs = problem.obstacles
     keep, obstacle_cov = risk_lib.kept_obstacles(obs, cfg), risk_lib.obstacle_covariance(obs, cfg)
-
-    def one(state, cov, time):
-        r, collision = risk_lib.pose_checks(state[:3], cov, time, half, obs, obstacle_cov, keep)
-        ok = risk_lib.in_road(state[:3], half, problem.road) & ~collision
-        return r, ok & ((r < 1.0 - cfg.p_safe) | (not cfg.chance_constraint))
-
-    r, ok = jax.vmap(one)(path.states, path.covs, path.time)
-    return jnp.where(path.valid, r, 0.0), ok | ~path.valid
+    r = jax.vmap(lambda s, c, t: risk_lib.checks_with_prediction(s[:3], c, t, problem.ego_half_extent, obs,
+                                                                 obstacle_cov, keep, cfg)[0])(path.states, path.covs,
+                                                                                             path.time)
+    r = jnp.where(path.valid, r, 0.0)
+    spent = jnp.cumsum(r) - r
+    _, ok = jax.vmap(lambda s, c, t, b: node_checks(s, c, t, b, problem, obstacle_cov, keep, cfg))(
+        path.states, path.covs, path.time, spent)
+    return r, ok | ~path.valid
 
 
 def remaining_path(path: Path, position: jax.Array) -> Path:

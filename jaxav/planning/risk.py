@@ -13,7 +13,17 @@ obstacle's support ``h_j(a_i)`` (its nominal half-extents projected on ``a_i``),
 ``i``; a collision needs all four, so ``min_i`` bounds the collision probability with
 ``j`` from above and the sum over ``j`` bounds that of any collision (Boole). The bound
 treats the ego heading as known. A node is feasible when ``risk_t < 1 - p_safe``
-(Eq. 23).
+(Eq. 23), or with ``PlannerConfig.chance_bound="path"`` when the risk summed from the
+root (a bound on the path's collision probability by Boole: risk allocation) is.
+
+The obstacles move at constant velocity; what that prediction misses (traffic brakes
+and accelerates) enters as a covariance that grows with the horizon along each
+obstacle's heading, ``S_j(t) = S_j + accel_var min(t, T)^4 / 4 u_j u_j^T``
+(``prediction_variance``; ``PlannerConfig.prediction_accel_std`` and
+``prediction_horizon``). Stopping the growth at T is a modelling choice, not a
+consequence of the model: the t^4 growth makes every obstacle a wall a few seconds
+ahead (3 m of std at 5 s for 0.25 m/s^2), so no path reaches a goal 40 m away, while
+a planner that replans every 0.5 s drives only the first seconds of each plan.
 
 Computation: the four normals are two opposite pairs (forward ``u``, left ``v``) that
 share a variance, and erf is monotone, so ``min_i D_ijt = 1/2 (1 - erf(max(m_u /
@@ -60,11 +70,13 @@ def kept_obstacles(obstacles: ObstacleBelief, cfg: PlannerConfig) -> jax.Array:
 
 def pose_checks(
     pose: jax.Array, pose_cov: jax.Array, time: jax.Array, ego_half: jax.Array, obstacles: ObstacleBelief,
-    obstacle_cov: jax.Array, keep: jax.Array,
+    obstacle_cov: jax.Array, keep: jax.Array, accel_var: float = 0.0, horizon: float = jnp.inf,
 ) -> tuple[jax.Array, jax.Array]:
     """Risk and collision of the ego at ``pose [3]`` with pose covariance ``[3, 3]`` at
-    ``time`` s, half-extents ``ego_half [2]``, against the kept (``keep [K]``) obstacles
-    moved with their velocity to ``time``, with covariances ``obstacle_cov [K, 2, 2]``.
+    ``time`` s (``[]``, or ``[K]`` per obstacle), half-extents ``ego_half [2]``, against
+    the kept (``keep [K]``) obstacles moved with their velocity to ``time``, with
+    covariances ``obstacle_cov [K, 2, 2]`` grown along each obstacle's heading by the
+    prediction variance ``accel_var min(t, horizon)^4 / 4`` (``prediction_variance``).
 
     Returns ``risk_t []`` (Eq. 22) and ``collision []`` (the nominal boxes overlap;
     touching counts)."""
@@ -82,14 +94,50 @@ def pose_checks(
     m_vo = jnp.abs(-so * dx + co * dy) - ob - (ea * sin_rel + eb * cos_rel)
     m_u, m_v, m_uo, m_vo = jax.lax.optimization_barrier((m_u, m_v, m_uo, m_vo))  # computed once for both uses
     collision = jnp.any(keep & (jnp.maximum(jnp.maximum(m_u, m_v), jnp.maximum(m_uo, m_vo)) <= 0.0))
-    sxx = obstacle_cov[:, 0, 0] + pose_cov[0, 0]
-    sxy = obstacle_cov[:, 0, 1] + pose_cov[0, 1]
-    syy = obstacle_cov[:, 1, 1] + pose_cov[1, 1]
+    grow = prediction_variance(time, accel_var, horizon)  # [] or [K]
+    sxx = obstacle_cov[:, 0, 0] + pose_cov[0, 0] + grow * co * co
+    sxy = obstacle_cov[:, 0, 1] + pose_cov[0, 1] + grow * co * so
+    syy = obstacle_cov[:, 1, 1] + pose_cov[1, 1] + grow * so * so
     var_u = jnp.maximum(c * c * sxx + 2 * c * s * sxy + s * s * syy, _MIN_VARIANCE)
     var_v = jnp.maximum(s * s * sxx - 2 * c * s * sxy + c * c * syy, _MIN_VARIANCE)
     z = jnp.maximum(m_u * jax.lax.rsqrt(2 * var_u), m_v * jax.lax.rsqrt(2 * var_v))
     risk = jnp.sum(jnp.where(keep, 0.5 * (1.0 - erf(z)), 0.0))
     return risk, collision
+
+
+def checks_with_prediction(
+    pose: jax.Array, pose_cov: jax.Array, time: jax.Array, ego_half: jax.Array, obstacles: ObstacleBelief,
+    obstacle_cov: jax.Array, keep: jax.Array, cfg: PlannerConfig,
+) -> tuple[jax.Array, jax.Array]:
+    """``pose_checks`` with ``cfg``'s prediction model (``prediction_accel_std``,
+    ``prediction_horizon``): what every node, stop pose and judged pose uses."""
+    return pose_checks(pose, pose_cov, time, ego_half, obstacles, obstacle_cov, keep, cfg.prediction_accel_std**2,
+                       cfg.prediction_horizon)
+
+
+def chance_ok(risk: jax.Array, spent: jax.Array, cfg: PlannerConfig) -> jax.Array:
+    """``[]`` bool: poses with risks ``risk`` (``[]`` or ``[n]``) satisfy the chance
+    constraint after ``spent`` (the risk summed from the root before them): each below
+    ``1 - p_safe`` (Eq. 23, ``chance_bound="waypoint"``), or ``spent`` plus their sum
+    below it (``"path"``: Boole over the path, the risk allocation of a joint chance
+    constraint). Always True without a chance constraint (CL-RRT)."""
+    if not cfg.chance_constraint:
+        return jnp.asarray(True)
+    bound = 1.0 - cfg.p_safe
+    if cfg.chance_bound == "path":
+        return spent + jnp.sum(risk) < bound
+    return jnp.all(risk < bound)
+
+
+def prediction_variance(time: jax.Array, accel_var: float, horizon: float = jnp.inf) -> jax.Array:
+    """Variance (m^2) along an obstacle's heading of its predicted position ``time`` s
+    ahead when its acceleration is white with variance ``accel_var`` (m/s^2)^2 held over
+    the horizon: ``x(t) = x + v t + a t^2 / 2`` gives ``accel_var t^4 / 4``, frozen after
+    ``horizon`` s. It is what the constant-velocity prediction leaves out of ``S_j(t)``
+    for traffic that brakes and accelerates (IDM): 0.25 m/s^2 gives 0.125 m of std
+    after 1 s, 0.5 m after 2 s and 1.1 m from 3 s on."""
+    t = jnp.minimum(jnp.asarray(time), horizon)
+    return 0.25 * accel_var * t**4
 
 
 def in_road(pose: jax.Array, ego_half: jax.Array, road: Road) -> jax.Array:

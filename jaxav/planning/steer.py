@@ -24,6 +24,7 @@ from flax import struct
 
 from jaxav.geometry import wrap_angle
 from jaxav.planning import risk as risk_lib
+from jaxav.planning import stopping
 from jaxav.planning.config import PlannerConfig
 from jaxav.planning.tree import Branch
 from jaxav.planning.types import Problem
@@ -103,6 +104,25 @@ class Lanes:
     end_at_goal: jax.Array  # [M, 2] bool, the last kept step of the phase is inside the goal region
 
 
+def node_checks(
+    state: jax.Array, cov: jax.Array, time: jax.Array, spent: jax.Array, problem: Problem, obstacle_cov: jax.Array,
+    keep: jax.Array, cfg: PlannerConfig,
+) -> tuple[jax.Array, jax.Array]:
+    """Risk ``[]`` (Eq. 22) and feasibility ``[]`` of a node at ``state [4]`` with pose
+    covariance ``cov [3, 3]``, ``time`` s after the root and ``spent`` risk summed on the
+    path before it: on the road, free of the nominal boxes, within the chance
+    constraint (``risk.chance_ok``), and, with ``stop_check``, able to stop safely
+    (``stopping.stop_checks``: its stopping manoeuvre passes the same tests)."""
+    half = problem.ego_half_extent
+    r, collision = risk_lib.checks_with_prediction(state[:3], cov, time, half, problem.obstacles, obstacle_cov, keep,
+                                                   cfg)
+    ok = risk_lib.in_road(state[:3], half, problem.road) & ~collision & risk_lib.chance_ok(r, spent, cfg)
+    if cfg.stop_check:
+        stop_risk, stop_free = stopping.stop_checks(state, cov, time, half, problem, obstacle_cov, keep, cfg)
+        ok = ok & stop_free & risk_lib.chance_ok(stop_risk, spent + r, cfg)
+    return r, ok
+
+
 def any_in_batch(flag: jax.Array, batch_axis: str | None) -> jax.Array:
     """``[]`` bool loop predicate: ``flag`` for one problem, or whether it holds for any
     problem of the batch when the planner is vmapped with ``axis_name=batch_axis``.
@@ -140,14 +160,13 @@ def extend(
     half, goal, obs = problem.ego_half_extent, problem.goal, problem.obstacles
     lane_ids = jnp.arange(m)
 
-    def lane_step(state, cov, prev_errors, target, time, depth):
+    def lane_step(state, cov, prev_errors, target, time, depth, spent):
         # The barriers materialise the step's results once: otherwise XLA re-derives them
         # (trigonometry included) inside every fused consumer.
         nxt, ncov, errors_now = jax.lax.optimization_barrier(
             step_with_covariance(state, cov, target, prev_errors, cfg))
-        r, collision = risk_lib.pose_checks(nxt[:3], ncov, time, half, obs, obstacle_cov, keep)
-        chance_ok = (r < 1.0 - cfg.p_safe) | (not cfg.chance_constraint)
-        feasible = risk_lib.in_road(nxt[:3], half, problem.road) & ~collision & chance_ok & (depth < cfg.max_path_len)
+        r, feasible = node_checks(nxt, ncov, time, spent, problem, obstacle_cov, keep, cfg)
+        feasible = feasible & (depth < cfg.max_path_len)
         at_goal = jnp.sum((nxt[:2] - goal) ** 2) <= problem.goal_radius**2
         errors = tracking_errors(nxt, target)
         done = at_goal | (errors[1] < cfg.reach_radius) | (jnp.abs(errors[0]) > cfg.max_angle_diff)
@@ -159,7 +178,7 @@ def extend(
         targets = jnp.where((lanes.phase == Lanes.TO_SAMPLE)[:, None], sample, goal)
         time, depth = lanes.time + cfg.dt, lanes.depth + 1
         nxt, ncov, err, r, feasible, at_goal, done = jax.vmap(lane_step)(
-            lanes.state, lanes.cov, lanes.prev_errors, targets, time, depth)
+            lanes.state, lanes.cov, lanes.prev_errors, targets, time, depth, lanes.risk_sum)
         risk_sum = lanes.risk_sum + r
         kept = running & feasible
         phase = jnp.minimum(lanes.phase, Lanes.TO_GOAL)

@@ -123,7 +123,10 @@ def step(state: EnvState, control: jax.Array, cfg: EnvConfig) -> EnvState:
     key, k_noise = jax.random.split(state.key)
     q = jnp.asarray(cfg.motion_noise, jnp.float32)
     moving = jnp.minimum(sc.ego_state[3] / cfg.noise_full_speed, 1.0)  # a car at rest does not drift
-    ego = dynamics.step_noisy(k_noise, sc.ego_state, control, cfg.dt, cfg.scenario.vehicle, q, moving)
+    if any(map(any, cfg.motion_noise)):
+        ego = dynamics.step_noisy(k_noise, sc.ego_state, control, cfg.dt, cfg.scenario.vehicle, q, moving)
+    else:  # a noise-free world (a zero Q has no Cholesky factor)
+        ego = dynamics.step(sc.ego_state, control, cfg.dt, cfg.scenario.vehicle)
     vehicles = traffic.step(sc.vehicles, sc.ego_box, sc.ego_state[3], cfg.dt, cfg.scenario.traffic)
     moved = jnp.sqrt(jnp.sum((ego[:2] - sc.ego_state[:2]) ** 2))
     nxt = state.replace(

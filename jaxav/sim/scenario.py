@@ -8,6 +8,15 @@ with the ground at z = 0. Lane ``i`` is centred at ``(i + 0.5) * lane_width``.
 ``sample(key, cfg)`` is jittable (``cfg`` is static) and vmaps over keys. Vehicles are
 placed lane by lane with positive bumper-to-bumper gaps, so that no two boxes overlap by
 construction; the ``valid`` mask marks which of the ``max_vehicles`` slots are used.
+
+Starting speeds (``traffic_start``): ``"idm_equilibrium"`` (default) starts the traffic
+and the ego, as one more IDM driver with a desired speed drawn from
+``ego_speed_range``, at the fastest speeds at which nobody's IDM brakes at t = 0
+(``traffic.equilibrium_speeds``): positions, counts and desired speeds are those of the
+set, only the speeds a dense lane cannot hold are lowered. ``"headway_cap"`` is the
+earlier generator (``traffic.initial_speeds``: each car capped by its leader's desired
+speed plus ``(gap - s0) / T``, the ego at its drawn speed), in which IDM brakes
+harder than 3 m/s^2 at t = 0 for a sixth to a half of the moving cars.
 """
 
 from __future__ import annotations
@@ -20,7 +29,9 @@ from flax import struct
 
 from jaxav.config import check_fields
 from jaxav.sim.dynamics import VehicleParams
-from jaxav.sim.traffic import TrafficConfig, Vehicles, initial_speeds
+from jaxav.sim.traffic import TrafficConfig, Vehicles, equilibrium_speeds, initial_speeds
+
+TRAFFIC_STARTS = ("idm_equilibrium", "headway_cap")
 
 CLUTTER_BARRIER, CLUTTER_POLE, CLUTTER_WALL = 0, 1, 2
 
@@ -38,7 +49,8 @@ class ScenarioConfig:
     gap_min: float = 3.0  # m, smallest bumper-to-bumper gap in a lane
     gap_mean_extra: float = 9.0  # m, mean of the exponential gap on top of gap_min
     speed_range: tuple[float, float] = (6.0, 12.0)  # m/s, desired speeds of traffic
-    ego_speed_range: tuple[float, float] = (6.0, 10.0)  # m/s
+    ego_speed_range: tuple[float, float] = (6.0, 10.0)  # m/s, the ego's desired (and, free, starting) speed
+    traffic_start: str = "idm_equilibrium"  # starting speeds: TRAFFIC_STARTS (module docstring)
     goal_distance: tuple[float, float] = (30.0, 60.0)  # m ahead of the ego
     lateral_offset_std: float = 0.15  # m, position within the lane
     yaw_noise_std: float = 0.02  # rad
@@ -62,6 +74,7 @@ class ScenarioConfig:
             (self.num_vehicles[1] <= self.max_vehicles, "num_vehicles", f"max exceeds max_vehicles={self.max_vehicles}"),
             (self.goal_distance[0] <= self.goal_distance[1] < self.road_ahead, "goal_distance", "must lie on the road ahead"),
             (self.gap_min > 0, "gap_min", "must be positive"),
+            (self.traffic_start in TRAFFIC_STARTS, "traffic_start", f"must be one of {TRAFFIC_STARTS}"),
         ]
         check_fields(self, checks)
 
@@ -212,5 +225,9 @@ def sample(key: jax.Array, cfg: ScenarioConfig) -> Scenario:
         vehicles=_sample_vehicles(k_veh, cfg, ego_lane),
         clutter=_sample_clutter(k_clut, cfg),
     )
-    speed = initial_speeds(scenario.vehicles, scenario.ego_box, ego_speed, cfg.traffic)
-    return scenario.replace(vehicles=scenario.vehicles.replace(speed=speed))
+    if cfg.traffic_start == "headway_cap":
+        speed = initial_speeds(scenario.vehicles, scenario.ego_box, ego_speed, cfg.traffic)
+    else:
+        speed, ego_speed = equilibrium_speeds(scenario.vehicles, scenario.ego_box, ego_speed, cfg.traffic)
+    return scenario.replace(ego_state=scenario.ego_state.at[3].set(ego_speed),
+                            vehicles=scenario.vehicles.replace(speed=speed))

@@ -45,20 +45,19 @@ class TrafficConfig:
     lane_keeping_tau: float = 0.5  # s, time constant of the heading response
 
 
-def _gap_to_leader(
-    boxes: jax.Array, others: jax.Array, others_speed: jax.Array, others_valid: jax.Array, cfg: TrafficConfig
+def gap_to_leader(
+    boxes: jax.Array, others: jax.Array, others_valid: jax.Array, cfg: TrafficConfig
 ) -> tuple[jax.Array, jax.Array]:
-    """Bumper-to-bumper gap ``[V]`` and speed ``[V]`` of each vehicle's leader among
-    ``others`` ``[M, 7]``; the gap is +inf where there is none. Headings are taken as +x
-    (yaw noise is small)."""
+    """Bumper-to-bumper gap ``[V]`` to each vehicle's leader among ``others`` ``[M, 7]``
+    and the leader's index ``[V]`` into ``others``; the gap is +inf where there is none.
+    Headings are taken as +x (yaw noise is small)."""
     dx = others[None, :, 0] - boxes[:, None, 0]  # [V, M]
     dy = jnp.abs(others[None, :, 1] - boxes[:, None, 1])
     lateral = dy < 0.5 * (others[None, :, 4] + boxes[:, None, 4]) + cfg.lateral_margin
     ahead = (dx > 0) & lateral & others_valid[None, :]
     gap = dx - 0.5 * (others[None, :, 3] + boxes[:, None, 3])
     gap = jnp.where(ahead, gap, jnp.inf)
-    leader = jnp.argmin(gap, axis=1)
-    return jnp.min(gap, axis=1), others_speed[leader]
+    return jnp.min(gap, axis=1), jnp.argmin(gap, axis=1)
 
 
 def idm_acceleration(speed, desired, gap, leader_speed, cfg: TrafficConfig) -> jax.Array:
@@ -76,27 +75,74 @@ def idm_acceleration(speed, desired, gap, leader_speed, cfg: TrafficConfig) -> j
     return jnp.clip(accel, -cfg.max_decel, cfg.max_accel)
 
 
-def _leaders(vehicles: Vehicles, ego_box: jax.Array, ego_speed: jax.Array, cfg: TrafficConfig):
-    """Gap and speed of each vehicle's leader, the ego included among the candidates.
-    The ego may be yawed across the lanes: it enters the test as its axis-aligned
-    bounding box, moving at its speed along the road (``v cos yaw``)."""
+def _with_ego(vehicles: Vehicles, ego_box: jax.Array, ego_speed: jax.Array):
+    """Boxes ``[V + 1, 7]``, speeds along the road ``[V + 1]`` and valid ``[V + 1]`` of the
+    vehicles and the ego (last). The ego may be yawed across the lanes: it enters as its
+    axis-aligned bounding box, moving at its speed along the road (``v cos yaw``)."""
     c, s = jnp.abs(jnp.cos(ego_box[6])), jnp.abs(jnp.sin(ego_box[6]))
     l, w = ego_box[3], ego_box[4]
     ego_aabb = ego_box.at[3].set(l * c + w * s).at[4].set(l * s + w * c).at[6].set(0.0)
-    others = jnp.concatenate([vehicles.boxes, ego_aabb[None]], 0)
-    others_speed = jnp.concatenate([vehicles.speed, (ego_speed * jnp.cos(ego_box[6]))[None]])
-    others_valid = jnp.concatenate([vehicles.valid, jnp.array([True])])
-    return _gap_to_leader(vehicles.boxes, others, others_speed, others_valid, cfg)
+    boxes = jnp.concatenate([vehicles.boxes, ego_aabb[None]], 0)
+    speed = jnp.concatenate([vehicles.speed, (ego_speed * jnp.cos(ego_box[6]))[None]])
+    return boxes, speed, jnp.concatenate([vehicles.valid, jnp.array([True])])
+
+
+def _leaders(vehicles: Vehicles, ego_box: jax.Array, ego_speed: jax.Array, cfg: TrafficConfig):
+    """Gap and speed ``[V]`` of each vehicle's leader, the ego included among the candidates."""
+    others, others_speed, others_valid = _with_ego(vehicles, ego_box, ego_speed)
+    gap, leader = gap_to_leader(vehicles.boxes, others, others_valid, cfg)
+    return gap, others_speed[leader]
 
 
 def initial_speeds(vehicles: Vehicles, ego_box: jax.Array, ego_speed: jax.Array, cfg: TrafficConfig) -> jax.Array:
     """Starting speeds ``[V]`` consistent with the headway: the desired speed, capped at
     ``v_lead + (gap - s0) / T`` so that no vehicle starts closing in on a nearer leader
-    than it can brake for (leaders are taken at their desired speed)."""
+    than it can brake for (leaders are taken at their desired speed; the ego keeps
+    ``ego_speed``). The generator's ``ScenarioConfig.traffic_start="headway_cap"``;
+    ``equilibrium_speeds`` is the default."""
     leading = vehicles.replace(speed=vehicles.desired_speed)
     gap, leader_speed = _leaders(leading, ego_box, ego_speed, cfg)
     cap = leader_speed + jnp.maximum(gap - cfg.min_gap, 0.0) / cfg.time_headway
     return jnp.minimum(vehicles.desired_speed, cap)
+
+
+def _fastest_without_braking(desired: jax.Array, gap: jax.Array, leader_speed: jax.Array, cfg: TrafficConfig,
+                             iterations: int = 30) -> jax.Array:
+    """The largest speed ``v`` in ``[0, desired]`` whose IDM acceleration behind a leader
+    ``gap`` m ahead moving at ``leader_speed`` is not negative (bisection; elementwise).
+    Behind a leader at the same speed this is the IDM equilibrium speed of the gap."""
+    def accel(v):
+        return idm_acceleration(v, desired, gap, leader_speed, cfg)
+
+    def bisect(_, bounds):
+        lo, hi = bounds
+        mid = 0.5 * (lo + hi)
+        ok = accel(mid) >= 0.0
+        return jnp.where(ok, mid, lo), jnp.where(ok, hi, mid)
+
+    lo, _ = jax.lax.fori_loop(0, iterations, bisect, (jnp.zeros_like(desired), desired))
+    v = jnp.where(accel(desired) >= 0.0, desired, lo)
+    return jnp.where(desired > 0.0, v, 0.0)
+
+
+def equilibrium_speeds(vehicles: Vehicles, ego_box: jax.Array, ego_desired: jax.Array, cfg: TrafficConfig
+                       ) -> tuple[jax.Array, jax.Array]:
+    """Starting speeds of the vehicles ``[V]`` and the ego ``[]`` in IDM equilibrium,
+    the ego included as one more driver with desired speed ``ego_desired``: each takes
+    the largest speed up to its desired one at which IDM does not brake (acceleration
+    >= 0) behind its leader moving at the leader's own starting speed, so behind a
+    moving leader it keeps its gap and nobody brakes at t = 0. Leaders' speeds are
+    resolved front to back (a fixed point of ``v_i = fastest(v_leader(i))``, reached
+    after at most ``V + 1`` rounds since the speeds only decrease)."""
+    boxes, _, valid = _with_ego(vehicles, ego_box, ego_desired)
+    desired = jnp.concatenate([vehicles.desired_speed, ego_desired[None]])
+    gap, leader = gap_to_leader(boxes, boxes, valid, cfg)
+
+    def round_(_, speed):
+        return jnp.minimum(speed, _fastest_without_braking(desired, gap, speed[leader], cfg))
+
+    speed = jax.lax.fori_loop(0, desired.shape[0], round_, desired)
+    return speed[:-1], speed[-1]
 
 
 def step(vehicles: Vehicles, ego_box: jax.Array, ego_speed: jax.Array, dt: float, cfg: TrafficConfig) -> Vehicles:
@@ -121,13 +167,17 @@ def step(vehicles: Vehicles, ego_box: jax.Array, ego_speed: jax.Array, dt: float
     return vehicles.replace(boxes=boxes.at[:, 6].set(heading), speed=speed)
 
 
+def lane_keeping_target(y: jax.Array, speed: jax.Array, lane_y: jax.Array, cfg: TrafficConfig) -> jax.Array:
+    """The heading (rad) from lateral position ``y`` towards a point on the lane centre
+    ``lane_y``, ``lane_keeping_preview`` s ahead at ``speed`` (at least 5 m)."""
+    return jnp.arctan2(lane_y - y, jnp.maximum(speed * cfg.lane_keeping_preview, 5.0))
+
+
 def _lane_keeping_heading(vehicles: Vehicles, dt: float, cfg: TrafficConfig) -> jax.Array:
     """Heading ``[V]`` after one step of lane keeping: the yaw relaxes (time constant
-    ``tau``) towards the direction of a point on the lane centre ``preview`` seconds
-    ahead. Constant-velocity traffic keeps its heading."""
+    ``tau``) towards ``lane_keeping_target``. Constant-velocity traffic keeps its heading."""
     yaw = vehicles.boxes[:, 6]
     if cfg.model == "constant_velocity":
         return yaw
-    lookahead = jnp.maximum(vehicles.speed * cfg.lane_keeping_preview, 5.0)
-    target = jnp.arctan2(vehicles.lane_y - vehicles.boxes[:, 1], lookahead)
+    target = lane_keeping_target(vehicles.boxes[:, 1], vehicles.speed, vehicles.lane_y, cfg)
     return yaw + (target - yaw) * jnp.minimum(1.0, dt / cfg.lane_keeping_tau)

@@ -28,6 +28,7 @@ from tests.perception.test_surrogate import BEV_RANGE, _synthetic_frame
 SMALL = dict(max_iterations=40, max_nodes=800, max_path_len=128)
 PLANNERS = [dataclasses.replace(load_config(f"configs/planner/{n}.py"), **SMALL) for n in ("pu_rrt", "cc_rrt", "cl_rrt")]
 ENV = env.EnvConfig(max_steps=20)
+ROAD = sample(jax.random.key(0), ScenarioConfig()).road  # 4 lanes of 3.6 m
 
 
 @pytest.fixture(scope="module")
@@ -81,9 +82,9 @@ def test_tracker_follows_a_straight_path_and_stops_at_the_end_of_a_fallback_path
     path = path.replace(states=path.states.at[:n].set(states), valid=jnp.arange(path.valid.shape[0]) < n)
     ego = jnp.array([0.0, 5.0, 0.05, 8.0])  # 0.4 m to the right, yawed a little
     for stop in (False, True):
-        x, errors, xs = ego, cl.track(ego, path, jnp.asarray(stop), jnp.zeros(2), cfg)[1], []
+        x, errors, xs = ego, cl.track(ego, path, jnp.asarray(stop), jnp.zeros(2), ROAD, cfg)[1], []
         for _ in range(60):
-            u, errors = cl.track(x, path, jnp.asarray(stop), errors, cfg)
+            u, errors = cl.track(x, path, jnp.asarray(stop), errors, ROAD, cfg)
             x = env.dynamics.step(x, u, 0.1, cfg.planner.vehicle)
             xs.append(np.asarray(x))
         xs = np.array(xs)
@@ -193,6 +194,7 @@ def _episodes(collided, reached, risk, executed, distance, contact_lon=None, per
         goal=np.zeros((b, 2)), start_clearance=np.full(b, 2.0), status=np.zeros((b, 1), int),
         reused=np.zeros((b, 1), bool), iterations=zeros, contact=contact,
         contact_perceived=np.ones(b, bool) if perceived is None else np.asarray(perceived),
+        savable=np.ones(b, bool), fault=np.where(np.asarray(collided), cl.FAULTS.index("ran_into_ahead"), 0),
         beliefs=None,
     )
 

@@ -13,7 +13,7 @@ import pytest
 from jaxav.config import load_config
 from jaxav.geometry import bev_boxes_overlap
 from jaxav.planning import (
-    Path, PlannerConfig, PlanResult, ProblemError, make_batch_planner, make_planner, make_replanner, risk,
+    Path, PlannerConfig, PlanResult, ProblemError, make_batch_planner, make_planner, make_replanner, risk, stopping,
     validate_problem,
 )
 from jaxav.planning.baseline import BaselinePlanner
@@ -37,7 +37,8 @@ def plan():
 
 def assert_path_is_safe(problem, result, cfg, chance=True):
     """Every waypoint: in the road, no overlap with any kept nominal box at its time
-    (geometry's SAT), and (``chance``) risk below 1 - p_safe, recomputed."""
+    (geometry's SAT), (``chance``) risk below 1 - p_safe, recomputed, and (``stop_check``)
+    a stopping manoeuvre that passes the same tests."""
     path = result.path
     n = int(path.length)
     assert n >= 1 and bool(path.valid[:n].all()) and not bool(path.valid[n:].any())
@@ -46,8 +47,8 @@ def assert_path_is_safe(problem, result, cfg, chance=True):
     keep = risk.kept_obstacles(problem.obstacles, cfg)
     s_j = risk.obstacle_covariance(problem.obstacles, cfg)
     states, covs, times = path.states[:n], path.covs[:n], path.time[:n]
-    r, hit = jax.vmap(lambda s, c, t: risk.pose_checks(s[:3], c, t, problem.ego_half_extent, problem.obstacles, s_j,
-                                                       keep))(states, covs, times)
+    r, hit = jax.vmap(lambda s, c, t: risk.checks_with_prediction(s[:3], c, t, problem.ego_half_extent,
+                                                                  problem.obstacles, s_j, keep, cfg))(states, covs, times)
     road_ok = jax.vmap(lambda s: risk.in_road(s[:3], problem.ego_half_extent, problem.road))(states)
     assert bool(road_ok.all()) and not bool(hit.any())
     ego = jnp.concatenate([states[:, :2], jnp.zeros((n, 1)), jnp.tile(2 * problem.ego_half_extent, (n, 1)),
@@ -60,6 +61,12 @@ def assert_path_is_safe(problem, result, cfg, chance=True):
     np.testing.assert_allclose(r, path.risk[:n], rtol=1e-4, atol=1e-6)
     np.testing.assert_allclose(np.diff(np.asarray(times)), cfg.dt, atol=1e-4)  # one node per step, none repeated
     np.testing.assert_allclose(states[0], problem.ego_state)
+    if cfg.stop_check:
+        stop_risk, stop_ok = jax.vmap(lambda s, c, t: stopping.stop_checks(
+            s, c, t, problem.ego_half_extent, problem, s_j, keep, cfg))(states[1:], covs[1:], times[1:])
+        assert bool(stop_ok.all())
+        if chance:
+            assert float(stop_risk.max(initial=0.0)) < 1 - cfg.p_safe
 
 
 def test_lane_change_reaches_the_goal_with_every_waypoint_safe(plan, lane_change):
@@ -179,8 +186,8 @@ def test_variants_differ_by_configuration_only(lane_change):
 
     def max_risk(result):
         n = int(result.path.length)
-        return float(jax.vmap(lambda s, c, t: risk.pose_checks(s[:3], c, t, lane_change.ego_half_extent,
-                                                               lane_change.obstacles, s_j, keep)[0])(
+        return float(jax.vmap(lambda s, c, t: risk.checks_with_prediction(s[:3], c, t, lane_change.ego_half_extent,
+                                                                          lane_change.obstacles, s_j, keep, pu)[0])(
             result.path.states[:n], result.path.covs[:n], result.path.time[:n]).max())
 
     assert max_risk(results["pu_rrt"]) < 1 - pu.p_safe <= max_risk(results["cl_rrt"])
@@ -210,7 +217,7 @@ def test_small_budget_overflows_without_breaking_the_tree():
 
 
 def test_numpy_baseline_grows_the_same_tree():
-    cfg = dataclasses.replace(CFG, max_iterations=12, max_nodes=1500)
+    cfg = dataclasses.replace(CFG, max_iterations=12, max_nodes=1500, **BaselinePlanner.PAPER)
     problem = make_problem(LANE_CHANGE)
     key = jax.random.key(1)
     result = jax.jit(make_planner(cfg))(key, problem)

@@ -67,10 +67,12 @@ def run_extend(problem, targets_or_sample, active, cfg=CFG):
 def test_a_branch_that_dies_early_costs_its_own_steps_not_thirty():
     """A stopped car 8.3 m ahead: every lane keeps ``L`` steps, fails on the next, then
     its goal connection (the goal lies ahead) fails on its first step. The loop runs
-    ``L + 2`` steps for the ``M`` lanes and stops: no padding to ``max_steps``."""
+    ``L + 2`` steps for the ``M`` lanes and stops: no padding to ``max_steps``. (Without
+    the stop check, which would end every lane on its first step here.)"""
     problem = make_problem([(8.3, 1, 0.0)], ego=(0.0, 5.4, 0.0, 10.0), goal=(60.0, 5.4))
     m = CFG.num_candidates
-    branch, connect, lane_steps, live = run_extend(problem, jnp.array([60.0, 5.4]), jnp.ones(m, bool))
+    branch, connect, lane_steps, live = run_extend(problem, jnp.array([60.0, 5.4]), jnp.ones(m, bool),
+                                                   dataclasses.replace(CFG, stop_check=False))
     kept = int(branch.length[0])
     np.testing.assert_array_equal(branch.length, kept)
     assert 1 <= kept <= 3 and int(connect.length.sum()) == 0
@@ -85,8 +87,8 @@ def test_kept_prefix_is_feasible_and_consecutive():
     assert int(branch.length[5]) == 0 and int(connect.length[5]) == 0
     keep = risk.kept_obstacles(problem.obstacles, CFG)
     s_j = risk.obstacle_covariance(problem.obstacles, CFG)
-    checks = jax.vmap(lambda p, c, t: risk.pose_checks(p[:3], c, t, problem.ego_half_extent, problem.obstacles, s_j,
-                                                       keep))
+    checks = jax.vmap(lambda p, c, t: risk.checks_with_prediction(p[:3], c, t, problem.ego_half_extent,
+                                                                  problem.obstacles, s_j, keep, CFG))
     for b in (branch, connect):
         for lane in range(m):
             n = int(b.length[lane])

@@ -1,0 +1,119 @@
+"""The stopping manoeuvre and the inevitable-collision-state check built on it.
+
+A car that can always stop safely never has to drive on into a collision. The
+stopping manoeuvre brakes at ``stop_decel`` while steering towards the centre line of
+the lane its centre is in (``stop_control``), so a stop that starts mid-lane-change
+turns back into one lane instead of ending across the lane line along a slanted
+heading. It is used twice, with one control law:
+
+1. **The planner's check** (``stop_checks``, in ``steer.extend`` for every node, as
+   CL-RRT proper does): from a node's state the manoeuvre is integrated in
+   ``stop_points`` equal time steps to rest (the midpoint rule: speed falls linearly, so
+   the distance ``v^2 / (2 a)`` is exact) and each pose, and the rest pose once more
+   ``REST_WAIT`` s later against the braking followers, is checked like a node (road, exact collision, chance constraint with the
+   node's own covariance and the obstacles predicted to that time). A node whose stop
+   fails is infeasible: the tree holds only states from which the car can stop.
+2. **The closed loop's fallback** (``jaxav.evaluation.closed_loop.track``): a cycle
+   without a path executes the same law at every step.
+
+What the check assumes of the others (the responsibility rule of a car ahead): a
+vehicle behind the ego in its lane at the node (centre behind the ego's, lateral
+overlap) brakes with ``follower_decel`` from the node's time on, as a following driver
+must when the car ahead stops; every other vehicle keeps its velocity. Without that
+assumption no stop is ever safe in traffic (a follower at constant velocity runs into
+any car that stops), which is why the planner's ordinary node check, which does
+predict followers at constant velocity, is not applied to the stop.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from jaxav.geometry import wrap_angle
+from jaxav.planning import risk as risk_lib
+from jaxav.planning.config import PlannerConfig
+from jaxav.planning.types import ObstacleBelief, Problem
+from jaxav.sim.dynamics import clip_control
+from jaxav.sim.scenario import Road
+
+REST_WAIT = 2.0  # s after coming to rest at which the rest pose is checked against the followers
+MIN_PREVIEW = 5.0  # m, shortest look-ahead of the lane-centre heading
+
+
+def lane_centre_heading(state: jax.Array, road: Road, cfg: PlannerConfig) -> jax.Array:
+    """``[]`` rad: the heading towards the centre line of the lane holding ``state``'s
+    centre, ``stop_preview`` s (at least ``MIN_PREVIEW`` m) ahead along the road."""
+    lane = jnp.clip(jnp.floor(state[1] / road.lane_width), 0, road.num_lanes - 1)
+    lookahead = jnp.maximum(state[3] * cfg.stop_preview, MIN_PREVIEW)
+    return jnp.arctan2(road.lane_center(lane) - state[1], lookahead)
+
+
+def stop_control(state: jax.Array, road: Road, cfg: PlannerConfig) -> jax.Array:
+    """``[2]`` control of the stopping manoeuvre at ``state [4]``: deceleration
+    ``stop_decel`` and the steering angle ``stop_gain`` times the heading error to
+    ``lane_centre_heading``."""
+    steer = cfg.stop_gain * wrap_angle(lane_centre_heading(state, road, cfg) - state[2])
+    return clip_control(jnp.stack([-jnp.asarray(cfg.stop_decel, jnp.float32), steer]), cfg.vehicle)
+
+
+def stop_poses(state: jax.Array, road: Road, cfg: PlannerConfig) -> tuple[jax.Array, jax.Array]:
+    """Poses ``[stop_points + 1, 3]`` of the stopping manoeuvre from ``state [4]`` and their
+    times ``[stop_points + 1]`` s after it starts: ``stop_points`` equal steps to rest
+    (midpoint rule in speed and heading), then the rest pose ``REST_WAIT`` s later."""
+    n = cfg.stop_points
+    h = state[3] / (cfg.stop_decel * n)  # s per step; 0 at rest
+
+    def step(s, _):
+        steer = stop_control(s, road, cfg)[1]
+        v_mid = s[3] - 0.5 * cfg.stop_decel * h
+        yaw_rate = v_mid / cfg.vehicle.wheelbase * jnp.tan(steer)
+        yaw_mid = s[2] + 0.5 * yaw_rate * h
+        nxt = jnp.stack([s[0] + v_mid * jnp.cos(yaw_mid) * h, s[1] + v_mid * jnp.sin(yaw_mid) * h,
+                         wrap_angle(s[2] + yaw_rate * h), jnp.maximum(s[3] - cfg.stop_decel * h, 0.0)])
+        return nxt, nxt[:3]
+
+    _, poses = jax.lax.scan(step, state, None, length=n)
+    poses = jnp.concatenate([poses, poses[-1:]])
+    times = jnp.concatenate([h * jnp.arange(1, n + 1), (n * h + REST_WAIT)[None]])
+    return poses, times
+
+
+def followers(pose: jax.Array, ego_half: jax.Array, obstacles: ObstacleBelief) -> jax.Array:
+    """``[K]`` bool: obstacles behind the ego at ``pose [3]`` in its lane (centre behind
+    the ego's centre along its heading, lateral offset below the two half widths)."""
+    c, s = jnp.cos(pose[2]), jnp.sin(pose[2])
+    dx, dy = obstacles.centre[:, 0] - pose[0], obstacles.centre[:, 1] - pose[1]
+    return (c * dx + s * dy < 0.0) & (jnp.abs(-s * dx + c * dy) < ego_half[1] + obstacles.half_extent[:, 1])
+
+
+def braking_time(elapsed: jax.Array, speed: jax.Array, decel: float) -> jax.Array:
+    """The time at constant ``speed`` that covers what a vehicle braking from ``speed``
+    with ``decel`` covers in ``elapsed`` s (it stays at rest once stopped), so that
+    ``centre + velocity * braking_time`` is its braking trajectory."""
+    t = jnp.minimum(elapsed, speed / decel)
+    return t - 0.5 * decel * t * t / jnp.maximum(speed, 1e-6)
+
+
+def stop_checks(
+    state: jax.Array, cov: jax.Array, time: jax.Array, ego_half: jax.Array, problem: Problem,
+    obstacle_cov: jax.Array, keep: jax.Array, cfg: PlannerConfig,
+) -> tuple[jax.Array, jax.Array]:
+    """The stopping manoeuvre from a node (module docstring): ``risk [stop_points + 1]``
+    (Eq. 22 at each checked pose, the node's covariance ``cov [3, 3]``, obstacles at
+    ``time`` s plus the pose's time, followers braking) and ``ok []`` (every pose on the
+    road and free of the nominal boxes)."""
+    obs = problem.obstacles
+    poses, elapsed = stop_poses(state, problem.road, cfg)
+    behind = followers(state[:3], ego_half, obs)
+    speed = jnp.sqrt(jnp.sum(obs.velocity**2, -1))
+
+    def one(pose, dt):
+        # Followers brake; the others move on until the ego is at rest (the rest pose is
+        # checked against them once, at the end of the stop).
+        t = time + jnp.where(behind, braking_time(dt, speed, cfg.follower_decel), jnp.minimum(dt, elapsed[-2]))
+        r, collision = risk_lib.checks_with_prediction(pose, cov, t, ego_half, obs, obstacle_cov, keep, cfg)
+        return r, ~collision & risk_lib.in_road(pose, ego_half, problem.road)
+
+    r, ok = jax.vmap(one)(poses, elapsed)
+    return r, jnp.all(ok)

@@ -1,0 +1,71 @@
+"""The escape oracle: starts that no controller of a simple family can save.
+
+A scenario's start is *savable* when at least one escape manoeuvre, driven in the true
+world (IDM traffic reacting, no motion noise), stays collision-free for ``horizon`` s.
+The manoeuvres: for the ego's lane and each adjacent lane, steer to that lane's centre
+(the traffic's own lane-keeping law) and either brake at the vehicle's full
+deceleration or drive as an IDM driver behind that lane's leader at the ego's speed.
+A start that fails all of them is reported apart (an unavoidable start) and not
+counted against a planner; the family is small, so the oracle can only err towards
+calling a start savable that a cleverer manoeuvre would also fail, never the reverse
+for these manoeuvres.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+
+from jaxav.config import check_fields
+from jaxav.sim import env, traffic
+from jaxav.sim.scenario import Scenario
+
+BRAKE, IDM = 0, 1  # speed laws of the escape manoeuvres
+
+
+@dataclasses.dataclass(frozen=True)
+class EscapeConfig:
+    """The escape manoeuvres (hashable)."""
+
+    horizon: float = 4.0  # s a manoeuvre must stay collision-free
+    heading_gain: float = 1.0  # rad steer per rad heading error to the lane-keeping heading
+
+    def __post_init__(self):
+        check_fields(self, [(self.horizon > 0.0, "horizon", "must be positive")])
+
+
+def escape_control(state: env.EnvState, lane_y: jax.Array, speed_law: jax.Array, cfg: env.EnvConfig,
+                   escape: EscapeConfig) -> jax.Array:
+    """``[2]`` control of one manoeuvre: the lane-keeping heading towards ``lane_y``
+    (``traffic.lane_keeping_target``) and full braking (``BRAKE``) or the IDM
+    acceleration behind the nearest vehicle ahead overlapping the ego (``IDM``)."""
+    sc, tcfg, vehicle = state.scenario, cfg.scenario.traffic, cfg.scenario.vehicle
+    ego = sc.ego_state
+    target = traffic.lane_keeping_target(ego[1], ego[3], lane_y, tcfg)
+    steer = escape.heading_gain * (target - ego[2])
+    gap, leader = traffic.gap_to_leader(sc.ego_box[None], sc.vehicles.boxes, sc.vehicles.valid, tcfg)
+    idm = traffic.idm_acceleration(ego[3], jnp.maximum(ego[3], 1.0), gap[0], sc.vehicles.speed[leader[0]], tcfg)
+    accel = jnp.where(speed_law == BRAKE, -vehicle.max_decel, idm)
+    return jnp.stack([accel, steer])
+
+
+def savable(scenario: Scenario, cfg: env.EnvConfig, escape: EscapeConfig = EscapeConfig()) -> jax.Array:
+    """``[]`` bool: some escape manoeuvre (module docstring) keeps the ego of ``scenario``
+    collision-free for ``escape.horizon`` s. Jittable; vmap over scenarios."""
+    quiet = dataclasses.replace(cfg, motion_noise=((0.0,) * 3,) * 3, max_steps=10**9)
+    road = scenario.road
+    lanes = jnp.clip(scenario.ego_lane + jnp.array([-1, 0, 1]), 0, road.num_lanes - 1)
+    lane_y = jnp.repeat(road.lane_center(lanes), 2)
+    speed_law = jnp.tile(jnp.array([BRAKE, IDM]), 3)
+    steps = round(escape.horizon / cfg.dt)
+
+    def drive(y, law):
+        def one(state, _):
+            return env.step(state, escape_control(state, y, law, quiet, escape), quiet), None
+
+        final, _ = jax.lax.scan(one, env.init(scenario, jax.random.key(0), quiet), None, length=steps)
+        return final.collided
+
+    return ~jnp.all(jax.vmap(drive)(lane_y, speed_law))
