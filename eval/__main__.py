@@ -9,6 +9,8 @@
   ``--out``) side by side, e.g. the detector against the surrogate on the same scenarios.
 - ``python -m eval detector ...``: the detection evaluation (``eval/detector.py``).
 - ``python -m eval scene``: one simulated scene and its LiDAR scan, ``scene.png``.
+- ``python -m eval traffic``: each scenario set's density, speeds, distance from IDM
+  equilibrium and unavoidable starts, with the earlier generator beside it.
 """
 
 from __future__ import annotations
@@ -128,6 +130,38 @@ def scene(argv: list[str]) -> int:
     return 0
 
 
+def traffic(argv: list[str]) -> int:
+    import dataclasses
+
+    from jaxav.sim import survey
+
+    parser = argparse.ArgumentParser(prog="python -m eval traffic",
+                                     description="Density, speeds and unavoidable starts of each scenario set.")
+    parser.add_argument("--config", default=DEFAULT_CONFIG, help="evaluation configuration file (EvalConfig)")
+    parser.add_argument("--set", action="append", default=[], metavar="NAME=VALUE", help="override a config field")
+    parser.add_argument("--scenes", type=int, default=1024, help="scenes per set")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", default=None, help="also write the table to this Markdown file")
+    args = parser.parse_args(argv)
+    try:
+        cfg = apply_overrides(load_config(args.config), args.set)
+    except ConfigError as e:
+        parser.error(str(e))
+    rows = []
+    for i, s in enumerate(cfg.sets):
+        for start in ("headway_cap", s.scenario.traffic_start) if s.scenario.traffic_start != "headway_cap" else (
+                "headway_cap",):
+            key = jax.random.fold_in(jax.random.key(args.seed), i)
+            scenario = dataclasses.replace(s.scenario, traffic_start=start)
+            rows.append((s.name, start, survey.survey(key, scenario, cfg.loop.env, args.scenes)))
+    table = survey.format_table(rows)
+    if args.out:
+        pathlib.Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        pathlib.Path(args.out).write_text(table + "\n")
+    print(table)
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if argv[:1] == ["detector"]:
@@ -138,6 +172,8 @@ def main(argv: list[str] | None = None) -> int:
         return scene(argv[1:])
     if argv[:1] == ["compare"]:
         return compare(argv[1:])
+    if argv[:1] == ["traffic"]:
+        return traffic(argv[1:])
     return closed_loop(argv)
 
 

@@ -5,13 +5,17 @@ cycles. Each cycle perceives the current ground truth (``jaxav.evaluation.percep
 builds the planning problem from the true ego state (localisation covariance
 ``planner.initial_cov``), replans with ``make_replanner`` (keeping the rest of the
 previous path when it is still better), then tracks the reference path for
-``replan_every`` steps of ``jaxav.sim.env.step`` with the controller ``track``. At every
+``replan_every`` steps (0.5 s) of ``jaxav.sim.env.step`` with the controller ``track``
+(without a path, and past the end of one, the ego drives the planner's stopping
+manoeuvre, ``jaxav.planning.stopping``). At every
 executed step the waypoint risk is judged with the perception uncertainty (Eq. 22 with
 the beliefs of the cycle, their per-obstacle covariances and misdetection filter of
 PU-RRT whatever the planner, and the planned pose covariance of the tracked waypoint),
 so the three planners are scored alike. Done episodes skip their cycles. After a
 collision the episode records the vehicle hit (``contact_of``): where it was relative
-to the ego, and whether the last cycle's beliefs held it.
+to the ego, and whether the last cycle's beliefs held it, and the kind of collision
+(``fault_of``, ``FAULTS``); every start is tested by the escape oracle
+(``jaxav.sim.escape``), so that starts no manoeuvre saves are reported apart.
 
 ``make_rollout(cfg, perceive)(keys [B], scenarios [B]) -> Episodes [B]`` runs a batch:
 episode ``b`` starts from ``scenarios[b]`` and draws its motion noise, perception and
@@ -147,9 +151,11 @@ def track(ego: jax.Array, path: Path, stop_at_end: jax.Array, prev_errors: jax.A
     far beyond the last waypoint along its heading); speed: the planner's speed
     loop towards the next waypoint's speed, capped when ``stop_at_end`` (a path that
     does not reach the goal) so that the ego comes to rest at the path's end with a
-    deceleration of ``stopping_decel``. Without a path it drives the planner's stopping
-    manoeuvre (``stopping.stop_control``: braking towards the centre of the lane on
-    ``road`` that holds the ego), the one every node of the planner's tree was checked
+    deceleration of ``stopping_decel`` (the paper's planner; a planner with
+    ``stop_check`` may drive on, see ``make_episode``). Without a path, and past the last
+    waypoint of one, it drives the planner's stopping manoeuvre
+    (``stopping.stop_control``: braking towards the centre of the lane on ``road`` that
+    holds the ego), the one every node of a ``stop_check`` planner's tree was checked
     to be able to execute safely. ``prev_errors`` are the errors of the previous step
     (the D term); pass this step's own on a first step."""
     p = cfg.planner
@@ -168,7 +174,7 @@ def track(ego: jax.Array, path: Path, stop_at_end: jax.Array, prev_errors: jax.A
     rate = geometry.wrap_angle(errors[0] - prev_errors[0]) / p.dt
     steer = p.kp_heading * errors[0] + p.kd_heading * rate
     control = dynamics.clip_control(jnp.stack([p.speed_gain * (v_ref - ego[3]), steer]), p.vehicle)
-    return jnp.where(path.length > 0, control, stop_control(ego, road, p)), errors
+    return jnp.where((path.length > 0) & (nearest < last), control, stop_control(ego, road, p)), errors
 
 
 def problem_of(state: env.EnvState, belief: ObstacleBelief, cfg: ClosedLoopConfig) -> Problem:
@@ -277,7 +283,10 @@ def make_episode(cfg: ClosedLoopConfig, perceive: Perceive) -> Callable[[jax.Arr
         def active(state, previous):
             belief = perceive(k_perceive, state.scenario)
             result = replan(k_plan, problem_of(state, belief, cfg), previous)
-            state, rows = execute(state, result.path, result.status != PlanResult.REACHED, belief)
+            # A path that misses the goal is driven at its planned speeds when every node of it
+            # can stop safely (stop_check), else brought to rest at its end.
+            stop_at_end = (result.status != PlanResult.REACHED) & (not cfg.planner.stop_check)
+            state, rows = execute(state, result.path, stop_at_end, belief)
             info = (result.status, result.reused_previous, result.stats.iterations)
             return state, result.path, rows, info, belief
 

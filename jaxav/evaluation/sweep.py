@@ -34,6 +34,7 @@ import pathlib
 import time
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 from tqdm import tqdm
 
@@ -108,12 +109,15 @@ def load_perception_inputs(cfg: EvalConfig, model_dir: str | pathlib.Path | None
 
 
 def sample_set(cfg: EvalConfig, index: int) -> tuple[jax.Array, Scenario]:
-    """Episode keys ``[episodes]`` and scenarios ``[episodes]`` of set ``index``."""
+    """Episode keys ``[episodes]`` and scenarios ``[episodes]`` of set ``index``; episode
+    ``i`` is keyed by ``fold_in(., i)``, so a smaller run is a prefix of a larger one."""
     key = jax.random.fold_in(jax.random.key(cfg.seed), index)
     k_scene, k_episode = jax.random.split(key)
     scenario_cfg = cfg.sets[index].scenario
-    scenarios = jax.jit(jax.vmap(lambda k: sample(k, scenario_cfg)))(jax.random.split(k_scene, cfg.episodes))
-    return jax.random.split(k_episode, cfg.episodes), scenarios
+    fold = jax.vmap(jax.random.fold_in, (None, 0))
+    ids = jnp.arange(cfg.episodes)
+    scenarios = jax.jit(jax.vmap(lambda k: sample(k, scenario_cfg)))(fold(k_scene, ids))
+    return fold(k_episode, ids), scenarios
 
 
 def inputs_digest(cfg: EvalConfig, model_dir: str | pathlib.Path | None) -> str:

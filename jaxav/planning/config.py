@@ -72,8 +72,8 @@ class PlannerConfig:
     stop_check: bool = True  # each node's stopping manoeuvre is checked like a node (False: the paper's planner)
     stop_decel: float = 4.0  # m/s^2, braking of the stopping manoeuvre
     stop_points: int = 3  # poses checked along the manoeuvre, its rest pose not counted
-    stop_gain: float = 0.5  # rad steer per rad heading error towards the nearest lane centre
-    stop_preview: float = 1.5  # s of look-ahead of that heading (at least 5 m)
+    stop_gain: float = 1.0  # rad steer per rad heading error towards the nearest lane centre
+    stop_preview: float = 0.7  # s of look-ahead of that heading (at least 5 m)
     follower_decel: float = 4.0  # m/s^2 a vehicle behind in the ego's lane is assumed to brake with for a stop
     # Cost and heuristic (Eq. 24-26).
     k_cc: float = 1000.0  # weight of risk against time in the node cost

@@ -112,9 +112,18 @@ def node_checks(
     covariance ``cov [3, 3]``, ``time`` s after the root and ``spent`` risk summed on the
     path before it: on the road, free of the nominal boxes, within the chance
     constraint (``risk.chance_ok``), and, with ``stop_check``, able to stop safely
-    (``stopping.stop_checks``: its stopping manoeuvre passes the same tests)."""
+    (``stopping.stop_checks``: its stopping manoeuvre passes the same tests).
+
+    With ``stop_check`` the vehicles behind the node in its lane (``stopping.followers``,
+    at constant velocity to ``time``: the nearest they can be) are left to the stop
+    check, which holds them to braking for a stopping ego from there: the
+    responsibility of a following driver, instead of a constant-velocity follower
+    that would forbid any node slower than the traffic behind."""
     half = problem.ego_half_extent
-    r, collision = risk_lib.checks_with_prediction(state[:3], cov, time, half, problem.obstacles, obstacle_cov, keep,
+    ahead = keep
+    if cfg.stop_check:
+        ahead = keep & ~stopping.followers(state[:3], time, half, problem.obstacles)
+    r, collision = risk_lib.checks_with_prediction(state[:3], cov, time, half, problem.obstacles, obstacle_cov, ahead,
                                                    cfg)
     ok = risk_lib.in_road(state[:3], half, problem.road) & ~collision & risk_lib.chance_ok(r, spent, cfg)
     if cfg.stop_check:

@@ -8,8 +8,8 @@ heading. It is used twice, with one control law:
 
 1. **The planner's check** (``stop_checks``, in ``steer.extend`` for every node, as
    CL-RRT proper does): from a node's state the manoeuvre is integrated in
-   ``stop_points`` equal time steps to rest (the midpoint rule: speed falls linearly, so
-   the distance ``v^2 / (2 a)`` is exact) and each pose, and the rest pose once more
+   ``stop_points`` equal time steps to rest (``SUBSTEPS`` midpoint-rule steps each:
+   speed falls linearly, so the distance ``v^2 / (2 a)`` is exact) and each pose, and the rest pose once more
    ``REST_WAIT`` s later against the braking followers, is checked like a node (road, exact collision, chance constraint with the
    node's own covariance and the obstacles predicted to that time). A node whose stop
    fails is infeasible: the tree holds only states from which the car can stop.
@@ -23,6 +23,12 @@ must when the car ahead stops; every other vehicle keeps its velocity. Without t
 assumption no stop is ever safe in traffic (a follower at constant velocity runs into
 any car that stops), which is why the planner's ordinary node check, which does
 predict followers at constant velocity, is not applied to the stop.
+
+Resolution: the stop is checked at ``stop_points`` poses and its rest pose, not
+continuously. A braking follower's gap to the stopping ego only shrinks, so the rest
+check at the end catches it; a vehicle crossing the ego's stopping path between two
+checked poses (a fast one alongside while the ego turns back into its lane) can be
+missed, as the tree's own nodes, 0.1 s apart, cannot.
 """
 
 from __future__ import annotations
@@ -39,6 +45,7 @@ from jaxav.sim.scenario import Road
 
 REST_WAIT = 2.0  # s after coming to rest at which the rest pose is checked against the followers
 MIN_PREVIEW = 5.0  # m, shortest look-ahead of the lane-centre heading
+SUBSTEPS = 4  # integration steps between two checked poses
 
 
 def lane_centre_heading(state: jax.Array, road: Road, cfg: PlannerConfig) -> jax.Array:
@@ -59,10 +66,11 @@ def stop_control(state: jax.Array, road: Road, cfg: PlannerConfig) -> jax.Array:
 
 def stop_poses(state: jax.Array, road: Road, cfg: PlannerConfig) -> tuple[jax.Array, jax.Array]:
     """Poses ``[stop_points + 1, 3]`` of the stopping manoeuvre from ``state [4]`` and their
-    times ``[stop_points + 1]`` s after it starts: ``stop_points`` equal steps to rest
-    (midpoint rule in speed and heading), then the rest pose ``REST_WAIT`` s later."""
+    times ``[stop_points + 1]`` s after it starts: the manoeuvre to rest in
+    ``stop_points * SUBSTEPS`` equal steps (midpoint rule in speed and heading), a pose
+    every ``SUBSTEPS`` steps, then the rest pose ``REST_WAIT`` s later."""
     n = cfg.stop_points
-    h = state[3] / (cfg.stop_decel * n)  # s per step; 0 at rest
+    h = state[3] / (cfg.stop_decel * n * SUBSTEPS)  # s per step; 0 at rest
 
     def step(s, _):
         steer = stop_control(s, road, cfg)[1]
@@ -73,17 +81,20 @@ def stop_poses(state: jax.Array, road: Road, cfg: PlannerConfig) -> tuple[jax.Ar
                          wrap_angle(s[2] + yaw_rate * h), jnp.maximum(s[3] - cfg.stop_decel * h, 0.0)])
         return nxt, nxt[:3]
 
-    _, poses = jax.lax.scan(step, state, None, length=n)
+    _, poses = jax.lax.scan(step, state, None, length=n * SUBSTEPS)
+    poses = poses[SUBSTEPS - 1::SUBSTEPS]
     poses = jnp.concatenate([poses, poses[-1:]])
-    times = jnp.concatenate([h * jnp.arange(1, n + 1), (n * h + REST_WAIT)[None]])
+    times = jnp.concatenate([SUBSTEPS * h * jnp.arange(1, n + 1), (n * SUBSTEPS * h + REST_WAIT)[None]])
     return poses, times
 
 
-def followers(pose: jax.Array, ego_half: jax.Array, obstacles: ObstacleBelief) -> jax.Array:
-    """``[K]`` bool: obstacles behind the ego at ``pose [3]`` in its lane (centre behind
-    the ego's centre along its heading, lateral offset below the two half widths)."""
+def followers(pose: jax.Array, time: jax.Array, ego_half: jax.Array, obstacles: ObstacleBelief) -> jax.Array:
+    """``[K]`` bool: obstacles behind the ego at ``pose [3]`` in its lane at ``time`` s
+    (moved with their velocity: centre behind the ego's centre along its heading,
+    lateral offset below the two half widths)."""
     c, s = jnp.cos(pose[2]), jnp.sin(pose[2])
-    dx, dy = obstacles.centre[:, 0] - pose[0], obstacles.centre[:, 1] - pose[1]
+    centre = obstacles.centre + obstacles.velocity * time
+    dx, dy = centre[:, 0] - pose[0], centre[:, 1] - pose[1]
     return (c * dx + s * dy < 0.0) & (jnp.abs(-s * dx + c * dy) < ego_half[1] + obstacles.half_extent[:, 1])
 
 
@@ -105,7 +116,7 @@ def stop_checks(
     road and free of the nominal boxes)."""
     obs = problem.obstacles
     poses, elapsed = stop_poses(state, problem.road, cfg)
-    behind = followers(state[:3], ego_half, obs)
+    behind = followers(state[:3], time, ego_half, obs)
     speed = jnp.sqrt(jnp.sum(obs.velocity**2, -1))
 
     def one(pose, dt):

@@ -3,7 +3,7 @@
 A scenario's start is *savable* when at least one escape manoeuvre, driven in the true
 world (IDM traffic reacting, no motion noise), stays collision-free for ``horizon`` s.
 The manoeuvres: for the ego's lane and each adjacent lane, steer to that lane's centre
-(the traffic's own lane-keeping law) and either brake at the vehicle's full
+(the traffic's lane-keeping law with a shorter preview) and either brake at the vehicle's full
 deceleration or drive as an IDM driver behind that lane's leader at the ego's speed.
 A start that fails all of them is reported apart (an unavoidable start) and not
 counted against a planner; the family is small, so the oracle can only err towards
@@ -30,7 +30,8 @@ class EscapeConfig:
     """The escape manoeuvres (hashable)."""
 
     horizon: float = 4.0  # s a manoeuvre must stay collision-free
-    heading_gain: float = 1.0  # rad steer per rad heading error to the lane-keeping heading
+    preview: float = 0.8  # s of look-ahead of the heading towards the lane centre (a brisk lane change)
+    heading_gain: float = 2.0  # rad steer per rad heading error to that heading
 
     def __post_init__(self):
         check_fields(self, [(self.horizon > 0.0, "horizon", "must be positive")])
@@ -38,12 +39,12 @@ class EscapeConfig:
 
 def escape_control(state: env.EnvState, lane_y: jax.Array, speed_law: jax.Array, cfg: env.EnvConfig,
                    escape: EscapeConfig) -> jax.Array:
-    """``[2]`` control of one manoeuvre: the lane-keeping heading towards ``lane_y``
-    (``traffic.lane_keeping_target``) and full braking (``BRAKE``) or the IDM
+    """``[2]`` control of one manoeuvre: the heading towards the lane centre ``lane_y``
+    (``traffic.lane_keeping_target`` with the escape's shorter preview) and full braking (``BRAKE``) or the IDM
     acceleration behind the nearest vehicle ahead overlapping the ego (``IDM``)."""
     sc, tcfg, vehicle = state.scenario, cfg.scenario.traffic, cfg.scenario.vehicle
     ego = sc.ego_state
-    target = traffic.lane_keeping_target(ego[1], ego[3], lane_y, tcfg)
+    target = traffic.lane_keeping_target(ego[1], ego[3], lane_y, escape.preview)
     steer = escape.heading_gain * (target - ego[2])
     gap, leader = traffic.gap_to_leader(sc.ego_box[None], sc.vehicles.boxes, sc.vehicles.valid, tcfg)
     idm = traffic.idm_acceleration(ego[3], jnp.maximum(ego[3], 1.0), gap[0], sc.vehicles.speed[leader[0]], tcfg)

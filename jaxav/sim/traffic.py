@@ -87,7 +87,7 @@ def _with_ego(vehicles: Vehicles, ego_box: jax.Array, ego_speed: jax.Array):
     return boxes, speed, jnp.concatenate([vehicles.valid, jnp.array([True])])
 
 
-def _leaders(vehicles: Vehicles, ego_box: jax.Array, ego_speed: jax.Array, cfg: TrafficConfig):
+def leaders(vehicles: Vehicles, ego_box: jax.Array, ego_speed: jax.Array, cfg: TrafficConfig):
     """Gap and speed ``[V]`` of each vehicle's leader, the ego included among the candidates."""
     others, others_speed, others_valid = _with_ego(vehicles, ego_box, ego_speed)
     gap, leader = gap_to_leader(vehicles.boxes, others, others_valid, cfg)
@@ -101,7 +101,7 @@ def initial_speeds(vehicles: Vehicles, ego_box: jax.Array, ego_speed: jax.Array,
     ``ego_speed``). The generator's ``ScenarioConfig.traffic_start="headway_cap"``;
     ``equilibrium_speeds`` is the default."""
     leading = vehicles.replace(speed=vehicles.desired_speed)
-    gap, leader_speed = _leaders(leading, ego_box, ego_speed, cfg)
+    gap, leader_speed = leaders(leading, ego_box, ego_speed, cfg)
     cap = leader_speed + jnp.maximum(gap - cfg.min_gap, 0.0) / cfg.time_headway
     return jnp.minimum(vehicles.desired_speed, cap)
 
@@ -130,8 +130,10 @@ def equilibrium_speeds(vehicles: Vehicles, ego_box: jax.Array, ego_desired: jax.
     """Starting speeds of the vehicles ``[V]`` and the ego ``[]`` in IDM equilibrium,
     the ego included as one more driver with desired speed ``ego_desired``: each takes
     the largest speed up to its desired one at which IDM does not brake (acceleration
-    >= 0) behind its leader moving at the leader's own starting speed, so behind a
-    moving leader it keeps its gap and nobody brakes at t = 0. Leaders' speeds are
+    >= 0) behind its leader moving at the leader's own starting speed, and no faster
+    than a moving leader, so behind a moving leader its gap does not shrink, behind a
+    stopped one it approaches at the speed at which IDM starts braking, and nobody
+    brakes at t = 0. Leaders' speeds are
     resolved front to back (a fixed point of ``v_i = fastest(v_leader(i))``, reached
     after at most ``V + 1`` rounds since the speeds only decrease)."""
     boxes, _, valid = _with_ego(vehicles, ego_box, ego_desired)
@@ -139,7 +141,11 @@ def equilibrium_speeds(vehicles: Vehicles, ego_box: jax.Array, ego_desired: jax.
     gap, leader = gap_to_leader(boxes, boxes, valid, cfg)
 
     def round_(_, speed):
-        return jnp.minimum(speed, _fastest_without_braking(desired, gap, speed[leader], cfg))
+        lead = jnp.where(jnp.isfinite(gap), speed[leader], jnp.inf)
+        # Behind a moving leader no faster than it (so the gap holds); behind a stopped
+        # one at the approach speed at which IDM starts to brake.
+        cap = jnp.where(lead > 0.0, lead, jnp.inf)
+        return jnp.minimum(speed, jnp.minimum(cap, _fastest_without_braking(desired, gap, lead, cfg)))
 
     speed = jax.lax.fori_loop(0, desired.shape[0], round_, desired)
     return speed[:-1], speed[-1]
@@ -156,7 +162,7 @@ def step(vehicles: Vehicles, ego_box: jax.Array, ego_speed: jax.Array, dt: float
     if cfg.model == "constant_velocity":
         speed = vehicles.speed
     elif cfg.model == "idm":
-        gap, leader_speed = _leaders(vehicles, ego_box, ego_speed, cfg)
+        gap, leader_speed = leaders(vehicles, ego_box, ego_speed, cfg)
         accel = idm_acceleration(vehicles.speed, vehicles.desired_speed, gap, leader_speed, cfg)
         speed = jnp.maximum(vehicles.speed + accel * dt, 0.0)
     else:
@@ -167,10 +173,10 @@ def step(vehicles: Vehicles, ego_box: jax.Array, ego_speed: jax.Array, dt: float
     return vehicles.replace(boxes=boxes.at[:, 6].set(heading), speed=speed)
 
 
-def lane_keeping_target(y: jax.Array, speed: jax.Array, lane_y: jax.Array, cfg: TrafficConfig) -> jax.Array:
+def lane_keeping_target(y: jax.Array, speed: jax.Array, lane_y: jax.Array, preview: float) -> jax.Array:
     """The heading (rad) from lateral position ``y`` towards a point on the lane centre
-    ``lane_y``, ``lane_keeping_preview`` s ahead at ``speed`` (at least 5 m)."""
-    return jnp.arctan2(lane_y - y, jnp.maximum(speed * cfg.lane_keeping_preview, 5.0))
+    ``lane_y``, ``preview`` s ahead at ``speed`` (at least 5 m)."""
+    return jnp.arctan2(lane_y - y, jnp.maximum(speed * preview, 5.0))
 
 
 def _lane_keeping_heading(vehicles: Vehicles, dt: float, cfg: TrafficConfig) -> jax.Array:
@@ -179,5 +185,5 @@ def _lane_keeping_heading(vehicles: Vehicles, dt: float, cfg: TrafficConfig) -> 
     yaw = vehicles.boxes[:, 6]
     if cfg.model == "constant_velocity":
         return yaw
-    target = lane_keeping_target(vehicles.boxes[:, 1], vehicles.speed, vehicles.lane_y, cfg)
+    target = lane_keeping_target(vehicles.boxes[:, 1], vehicles.speed, vehicles.lane_y, cfg.lane_keeping_preview)
     return yaw + (target - yaw) * jnp.minimum(1.0, dt / cfg.lane_keeping_tau)

@@ -214,6 +214,18 @@ def test_table_metrics_on_hand_made_episodes():
     assert m["hit_from_behind"]["value"] == 1.0 and m["hit_unperceived"]["value"] == 1.0  # of the one collision
     assert m["hit_from_behind"]["n"] == 1
     assert m["hit_on_fallback"]["value"] == 0.0 and m["hit_first_cycle"]["value"] == 1.0  # status REACHED, one cycle
+    assert m["unavoidable_start"]["value"] == 0.0 and m["savable_collision_rate"]["value"] == 0.25
+    assert m["ego_at_fault"]["value"] == 0.25 and m["fault_ran_into_ahead"]["value"] == 1.0
+    assert m["fault_hit_in_lane"]["value"] == 0.0 and m["fault_hit_in_lane"]["n"] == 1
+
+
+def test_paired_comparison_is_mcnemars_exact_test():
+    a = np.array([1, 1, 1, 0, 0, 1], bool)
+    b = np.array([0, 0, 0, 0, 0, 1], bool)
+    r = M.paired(a, b)
+    assert (r["only_a"], r["only_b"], r["n"]) == (3, 0, 6)
+    np.testing.assert_allclose(r["p_value"], 2 * 0.5**3)  # two-sided, 3 of 3 discordant pairs one way
+    assert M.paired(a, a)["p_value"] == 1.0
 
 
 def test_contact_of_names_the_vehicle_hit_and_whether_it_was_believed():
@@ -240,3 +252,31 @@ def test_contact_of_names_the_vehicle_hit_and_whether_it_was_believed():
 def test_wilson_interval_matches_scipy(k, n):
     want = stats.binomtest(k, n).proportion_ci(0.95, method="wilson")
     np.testing.assert_allclose(M.wilson_interval(k, n), (want.low, want.high), atol=1e-9)
+
+
+@pytest.mark.parametrize("where,ego_yaw,kept_lane,want", [
+    ((-4.0, 0.0), 0.0, True, "hit_in_lane"),  # rear-ended while keeping its lane
+    ((4.2, 0.0), 0.0, True, "ran_into_ahead"),  # into the car ahead, lane kept or not
+    ((0.5, 1.9), 0.25, False, "swung_alongside"),  # turned into a car beside it
+    ((-4.0, 0.3), 0.2, False, "cut_in_front"),  # moved in front of a car behind
+])
+def test_fault_of_names_the_kind_of_collision(where, ego_yaw, kept_lane, want):
+    sc = sample(jax.random.key(5), ScenarioConfig(num_vehicles=(0, 0)))
+    lane_y = float(sc.road.lane_center(1))
+    ego = jnp.array([0.0, lane_y + (0.0 if kept_lane else 0.8), ego_yaw, 5.0])
+    c, s = np.cos(ego_yaw), np.sin(ego_yaw)
+    centre = np.asarray(ego[:2]) + [c * where[0] - s * where[1], s * where[0] + c * where[1]]
+    boxes = sc.vehicles.boxes.at[0].set(jnp.array([*centre, 0.8, 4.0, 1.7, 1.5, 0.0]))
+    sc = sc.replace(ego_state=ego, vehicles=sc.vehicles.replace(boxes=boxes, valid=sc.vehicles.valid.at[0].set(True)))
+    state = env.init(sc, jax.random.key(0), ENV).replace(step=jnp.asarray(30, jnp.int32))
+    assert bool(state.collided)
+    # 30 steps executed: straight along the lane centre when the lane was kept, else drifting across it.
+    t = jnp.arange(41)[:, None] * 0.1
+    lateral = (0.0 if kept_lane else 0.8 / 3.0) * t
+    history = jnp.concatenate([ego[0] - 5.0 * (3.0 - t), lane_y + lateral, jnp.full_like(t, ego_yaw),
+                               jnp.full_like(t, 5.0)], 1)
+    assert cl.FAULTS[int(cl.fault_of(state, history, jnp.asarray(True), 0.1))] == want
+    assert cl.FAULTS[int(cl.fault_of(state, history, jnp.asarray(False), 0.1))] == "unavoidable_start"
+    free = env.init(sc.replace(vehicles=sc.vehicles.replace(valid=sc.vehicles.valid.at[0].set(False))),
+                    jax.random.key(0), ENV)
+    assert int(cl.fault_of(free, history, jnp.asarray(True), 0.1)) == 0

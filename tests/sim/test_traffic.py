@@ -6,6 +6,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from scipy import optimize
 
 from jaxav.sim import traffic
 from jaxav.sim.scenario import ScenarioConfig, Vehicles, sample
@@ -103,3 +104,52 @@ def test_unknown_model_is_a_clear_error():
     v = _vehicles([0.0], [1.8], [1.0], [1.0])
     with pytest.raises(ValueError, match="TrafficConfig.model"):
         traffic.step(v, FAR_EGO, jnp.array(0.0), 0.1, dataclasses.replace(traffic.TrafficConfig(), model="magic"))
+
+
+def test_equilibrium_speeds_of_a_pair_are_where_idm_stops_accelerating():
+    """A follower behind a free leader at 8 m/s: at a 12 m gap its speed is the root of
+    IDM's acceleration (the formula written out, SciPy's root finder), below the
+    leader's; at a 20 m gap, where IDM would still accelerate at 8 m/s, the leader's."""
+    cfg = traffic.TrafficConfig()
+
+    def accel(v, gap, lead=8.0):
+        s_star = cfg.min_gap + v * cfg.time_headway + v * (v - lead) / (2 * np.sqrt(cfg.max_accel * cfg.comfort_decel))
+        return 1.0 - (v / 14.0) ** cfg.exponent - (max(s_star, cfg.min_gap) / gap) ** 2
+
+    for gap, want in ((12.0, optimize.brentq(accel, 0.0, 14.0, args=(12.0,))), (20.0, 8.0)):
+        v = _vehicles([0.0, gap + 4.0], [1.8, 1.8], [0.0, 0.0], [14.0, 8.0])
+        speed, ego = traffic.equilibrium_speeds(v, FAR_EGO, jnp.array(5.0), cfg)
+        np.testing.assert_allclose(speed, [want, 8.0], atol=1e-3)  # the leader is free: its desired speed
+        assert float(ego) == 5.0
+    assert optimize.brentq(accel, 0.0, 14.0, args=(12.0,)) < 8.0 < optimize.brentq(accel, 0.0, 14.0, args=(20.0,))
+
+
+def test_equilibrium_start_keeps_the_scene_and_nobody_brakes_at_t0():
+    """Same positions, counts and desired speeds as the headway-capped generator; every
+    moving car's and the ego's IDM acceleration at t = 0 is >= 0; speeds only lower."""
+    keys = jax.random.split(jax.random.key(0), 64)
+    dense = dict(num_vehicles=(20, 24), gap_min=2.5, gap_mean_extra=4.0, stopped_prob=0.2)
+    new = jax.vmap(lambda k: sample(k, ScenarioConfig(**dense)))(keys)
+    old = jax.vmap(lambda k: sample(k, ScenarioConfig(traffic_start="headway_cap", **dense)))(keys)
+    for field in ("boxes", "desired_speed", "valid", "stopped"):
+        np.testing.assert_array_equal(getattr(new.vehicles, field), getattr(old.vehicles, field))
+    cfg = traffic.TrafficConfig()
+
+    def accels(s):
+        gap, lead = traffic.leaders(s.vehicles, s.ego_box, s.ego_state[3], cfg)
+        own = traffic.idm_acceleration(s.vehicles.speed, s.vehicles.desired_speed, gap, lead, cfg)
+        # The ego as a follower: IDM's desired gap s* at its speed is within its actual gap.
+        ego_gap, leader = traffic.gap_to_leader(s.ego_box[None], s.vehicles.boxes, s.vehicles.valid, cfg)
+        v, dv = s.ego_state[3], s.ego_state[3] - s.vehicles.speed[leader[0]]
+        s_star = cfg.min_gap + jnp.maximum(0.0, v * cfg.time_headway
+                                           + v * dv / (2 * jnp.sqrt(cfg.max_accel * cfg.comfort_decel)))
+        return own, jnp.where(v > 0, s_star - ego_gap[0], -1.0)
+
+    own, ego_excess = jax.vmap(accels)(new)
+    moving = np.asarray(new.vehicles.valid & ~new.vehicles.stopped)
+    assert np.asarray(own)[moving].min() >= -1e-3
+    assert np.asarray(ego_excess).max() <= 1e-3
+    assert np.all(np.asarray(new.vehicles.speed) <= np.asarray(old.vehicles.speed) + 1e-5)
+    assert np.all(np.asarray(new.ego_state[:, 3]) <= np.asarray(old.ego_state[:, 3]) + 1e-5)
+    own_old, _ = jax.vmap(accels)(old)
+    assert (np.asarray(own_old)[moving] < -3.0).mean() > 0.2  # the old generator: hard braking at t = 0

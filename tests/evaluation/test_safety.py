@@ -1,0 +1,38 @@
+"""Monte Carlo: PU-RRT in the closed loop (surrogate perception, IDM traffic, motion
+noise) on a fixed small set of dense-traffic episodes, its executed-trajectory collision
+rate stays within the per-waypoint bound 1 - p_safe (the lower end of its 95% Wilson
+interval at or below the bound: at most one collision in 24 episodes). The planner of
+the paper (no stop check, no prediction growth, a replan every 1 s, the earlier
+traffic generator) collided in about 12% of such episodes (README)."""
+
+import dataclasses
+import pathlib
+
+import jax
+import numpy as np
+
+from jaxav.config import load_config
+from jaxav.evaluation import closed_loop as cl
+from jaxav.evaluation import metrics as M
+from jaxav.evaluation.perception import PerceptionConfig, make_perceive
+from jaxav.perception import surrogate as S
+from jaxav.sim import env
+from jaxav.sim.scenario import sample
+
+ROOT = pathlib.Path(__file__).parents[2]
+EPISODES = 24
+
+
+def test_executed_collision_rate_stays_within_the_bound():
+    dense = load_config(ROOT / "configs/eval/default.py").sets[2].scenario  # t3
+    planner = dataclasses.replace(load_config(ROOT / "configs/planner/pu_rrt.py"), max_iterations=100, max_nodes=2500)
+    cfg = cl.ClosedLoopConfig(env=env.EnvConfig(max_steps=80), planner=planner,
+                              perception=PerceptionConfig(mode="surrogate"))
+    perceive = make_perceive(cfg.perception, surrogate=S.load(ROOT / "checkpoints/cpu" / S.FILE_NAME))
+    scenes = jax.vmap(lambda k: sample(k, dense))(jax.random.split(jax.random.key(11), EPISODES))
+    ep = cl.make_rollout(cfg, perceive)(jax.random.split(jax.random.key(12), EPISODES), scenes)
+    savable = np.asarray(ep.savable)
+    collided = int(np.sum(np.asarray(ep.collided) & savable))
+    low, _ = M.wilson_interval(collided, int(savable.sum()))
+    assert savable.sum() >= EPISODES - 2 and low <= 1 - planner.p_safe, (collided, int(savable.sum()))
+    assert np.asarray(ep.executed).sum() > EPISODES * 40  # the episodes drove (not all stopped at once)

@@ -1,0 +1,67 @@
+"""The stopping manoeuvre and the inevitable-collision-state check: the braking distance,
+the turn back into one lane, a stopped car within and beyond reach, braking followers."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxav.planning import PlannerConfig, risk, stopping
+from jaxav.sim import dynamics
+from tests.planning.conftest import LANE, make_problem
+
+CFG = PlannerConfig()
+
+
+def _checks(problem, state, cfg=CFG):
+    keep = risk.kept_obstacles(problem.obstacles, cfg)
+    s_j = risk.obstacle_covariance(problem.obstacles, cfg)
+    return stopping.stop_checks(jnp.asarray(state, jnp.float32), problem.ego_cov, 0.0, problem.ego_half_extent,
+                                problem, s_j, keep, cfg)
+
+
+def test_a_straight_stop_covers_the_braking_distance_exactly():
+    state = jnp.array([0.0, 1.5 * LANE, 0.0, 12.0])
+    poses, times = stopping.stop_poses(state, make_problem().road, CFG)
+    d = 12.0**2 / (2 * CFG.stop_decel)
+    np.testing.assert_allclose(poses[-2], [d, 1.5 * LANE, 0.0], atol=1e-4)
+    np.testing.assert_allclose(times[-2], 12.0 / CFG.stop_decel, rtol=1e-6)
+    np.testing.assert_allclose(poses[-1], poses[-2])  # the rest pose, checked once more later
+    assert float(times[-1]) == float(times[-2]) + stopping.REST_WAIT
+
+
+def test_the_stop_law_driven_at_0_1_s_ends_near_the_checked_rest_pose_back_in_one_lane():
+    """Mid-lane-change (1.4 m left of the lane-1 centre, heading 0.2 rad to the left):
+    the executed law (0.1 s bicycle steps) turns back towards the centre line of the lane
+    holding the ego and comes to rest where the coarse check says."""
+    state = jnp.array([0.0, 1.5 * LANE + 1.4, 0.2, 10.0])
+    road = make_problem().road
+    x = state
+    for _ in range(60):
+        x = dynamics.step(x, stopping.stop_control(x, road, CFG), 0.1, CFG.vehicle)
+    poses, _ = stopping.stop_poses(state, road, CFG)
+    assert float(x[3]) == 0.0
+    assert abs(float(x[2])) < 0.2 and float(x[1]) < 1.5 * LANE + 1.4 + 10.0 * np.sin(0.2)  # turned back
+    np.testing.assert_allclose(poses[-1, :2], x[:2], atol=0.6)
+
+
+def test_a_stopped_car_within_the_braking_distance_fails_the_check_and_beyond_it_passes():
+    state = (0.0, 1.5 * LANE, 0.0, 12.0)  # 18 m to stop at 4 m/s^2
+    near = make_problem([(15.0, 1, 0.0)])
+    far = make_problem([(30.0, 1, 0.0)])
+    assert not bool(_checks(near, state)[1])
+    r, ok = _checks(far, state)
+    assert bool(ok) and float(r.max()) < 1 - CFG.p_safe
+
+
+def test_a_follower_braking_like_the_ego_stops_behind_it_and_a_softer_one_hits():
+    """A car 8 m behind at 12 m/s: braking with ``follower_decel`` (4 m/s^2, as the
+    ego) it stops behind the ego (the check passes); braking with 2 m/s^2 it needs 36 m
+    and runs into the stopped ego (the check fails)."""
+    problem = make_problem([(-12.5, 1, 12.0)])
+    state = (0.0, 1.5 * LANE, 0.0, 12.0)
+    assert bool(_checks(problem, state)[1])
+    assert not bool(_checks(problem, state, dataclasses.replace(CFG, follower_decel=2.0))[1])
+    assert bool(stopping.followers(jnp.asarray(state[:3]), 0.0, problem.ego_half_extent, problem.obstacles)[0])
+    np.testing.assert_allclose(stopping.braking_time(jnp.array(10.0), jnp.array(12.0), 4.0), 1.5)  # 18 m at 12 m/s
