@@ -9,6 +9,9 @@
   ``--out``) side by side, e.g. the detector against the surrogate on the same scenarios.
 - ``python -m eval detector ...``: the detection evaluation (``eval/detector.py``).
 - ``python -m eval scene``: one simulated scene and its LiDAR scan, ``scene.png``.
+- ``python -m eval replay OUT --episode SET/INDEX``: one episode of a finished
+  evaluation again, as an animated GIF (true boxes, beliefs and their ellipses, each
+  cycle's tree and path, the judged risk).
 - ``python -m eval traffic``: each scenario set's density, speeds, distance from IDM
   equilibrium and unavoidable starts, with the earlier generator beside it.
 """
@@ -16,6 +19,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import pathlib
 import sys
@@ -130,9 +134,49 @@ def scene(argv: list[str]) -> int:
     return 0
 
 
-def traffic(argv: list[str]) -> int:
-    import dataclasses
+def replay(argv: list[str]) -> int:
+    from jaxav.evaluation import replay as replay_lib
+    from jaxav.evaluation import sweep
+    from jaxav.evaluation.perception import make_perceive
 
+    parser = argparse.ArgumentParser(prog="python -m eval replay", description="One episode as an animated GIF.")
+    parser.add_argument("out", help="output folder of a closed-loop evaluation (holds results.json)")
+    parser.add_argument("--episode", required=True, metavar="SET/INDEX", help="the scenario set and episode index")
+    parser.add_argument("--planner", default=None, help="planner name (default: the evaluation's first)")
+    parser.add_argument("--model", default=DEFAULT_MODEL, help="model directory: the detector and its surrogate")
+    parser.add_argument("--gif", default=None, help="the GIF to write (default: OUT/replay-SET-INDEX-PLANNER.gif)")
+    args = parser.parse_args(argv)
+    results = pathlib.Path(args.out) / "results.json"
+    try:
+        cfg = checkpoint.config_from_dict(sweep.EvalConfig, json.loads(results.read_text())["config"], str(results))
+    except (OSError, ValueError, KeyError) as e:
+        parser.error(f"{results}: not a closed-loop results file ({type(e).__name__}: {e})")
+    set_name, _, index = args.episode.partition("/")
+    names = [s.name for s in cfg.sets]
+    if set_name not in names or not index.isdigit() or not 0 <= int(index) < cfg.episodes:
+        parser.error(f"--episode {args.episode!r}: expected SET/INDEX with SET in {names} and 0 <= INDEX < "
+                     f"{cfg.episodes}")
+    planners = {p.name: p for p in cfg.planners}
+    planner = planners.get(args.planner or cfg.planners[0].name)
+    if planner is None:
+        parser.error(f"--planner {args.planner!r}: the evaluation ran {sorted(planners)}")
+    try:
+        model, surrogate = sweep.load_perception_inputs(cfg, args.model)
+    except (ConfigError, checkpoint.CheckpointError, SurrogateError) as e:
+        parser.error(str(e))
+    loop = dataclasses.replace(cfg.loop, planner=planner)
+    keys, scenarios = sweep.sample_set(cfg, names.index(set_name))
+    key, scenario = keys[int(index)], jax.tree.map(lambda x: x[int(index)], scenarios)
+    run = replay_lib.replay(loop, make_perceive(cfg.loop.perception, model=model, surrogate=surrogate), key, scenario)
+    gif = args.gif or pathlib.Path(args.out) / f"replay-{set_name}-{index}-{planner.name}.gif"
+    path = replay_lib.save_animation(gif, run, scenario, loop, title=f"{set_name}/{index} {planner.name}")
+    ep = run.episode
+    print(json.dumps({"gif": str(path), "collided": bool(ep.collided), "reached": bool(ep.reached),
+                      "steps": int(ep.steps), "fault": replay_lib.closed_loop.FAULTS[int(ep.fault)]}, indent=2))
+    return 0
+
+
+def traffic(argv: list[str]) -> int:
     from jaxav.sim import survey
 
     parser = argparse.ArgumentParser(prog="python -m eval traffic",
@@ -174,6 +218,8 @@ def main(argv: list[str] | None = None) -> int:
         return compare(argv[1:])
     if argv[:1] == ["traffic"]:
         return traffic(argv[1:])
+    if argv[:1] == ["replay"]:
+        return replay(argv[1:])
     return closed_loop(argv)
 
 

@@ -128,3 +128,23 @@ def test_compare_puts_two_evaluations_side_by_side(tmp_path, capsys):
     with pytest.raises(SystemExit) as exit_info:
         main(["compare", str(tmp_path / "det"), str(tmp_path / "missing")])
     assert exit_info.value.code == 2 and "missing/results.json" in capsys.readouterr().err
+
+
+def test_traffic_survey_prints_both_generators_per_set(capsys):
+    assert main(["traffic", "--config", "configs/eval/tiny.py", "--scenes", "8"]) == 0
+    out = capsys.readouterr().out
+    assert "| t1 | headway_cap |" in out and "| t1 | idm_equilibrium |" in out and "| t4 | idm_equilibrium |" in out
+
+
+def test_replay_names_a_bad_episode_and_a_missing_results_file(tmp_path, capsys):
+    from jaxav import checkpoint
+
+    record = {"config": checkpoint.config_to_dict(load_config("configs/eval/tiny.py"))}
+    (tmp_path / "results.json").write_text(json.dumps(record))
+    for episode, message in (("t9/0", "SET in ['t1', 't4']"), ("t1/5", "0 <= INDEX < 2")):
+        with pytest.raises(SystemExit):
+            main(["replay", str(tmp_path), "--episode", episode])
+        assert message in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["replay", str(tmp_path / "nowhere"), "--episode", "t1/0"])
+    assert "not a closed-loop results file" in capsys.readouterr().err

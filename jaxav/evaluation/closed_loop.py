@@ -75,7 +75,8 @@ class ClosedLoopConfig:
     judge: PlannerConfig = PlannerConfig()  # whose uncertainty model scores the waypoint risk (PU-RRT's)
     replan_every: int = 5  # steps executed per planning cycle (0.5 s)
     lookahead: int = 5  # waypoints between the nearest one and the steering target
-    stopping_decel: float = 3.0  # m/s^2, braking towards the end of a path that misses the goal
+    stopping_decel: float = 3.0  # m/s^2, braking towards the end of a path that misses the goal (stop_check off)
+    stop_decel: float = 6.0  # m/s^2, braking of the stopping manoeuvre when driven (the planner checks its own)
     group_size: int = 1  # episodes vmapped together (1: a sequential map, best on a CPU)
     escape: EscapeConfig = EscapeConfig()  # the oracle of unavoidable starts (jaxav.sim.escape)
 
@@ -84,6 +85,7 @@ class ClosedLoopConfig:
             (self.replan_every > 0, "replan_every", "must be positive"),
             (self.lookahead > 0, "lookahead", "must be positive"),
             (self.group_size > 0, "group_size", "must be positive"),
+            (self.stop_decel >= self.planner.stop_decel, "stop_decel", "must not be below planner.stop_decel"),
             (self.planner.dt == self.env.dt, "planner.dt", f"must equal env.dt={self.env.dt}"),
         ])  # fmt: skip
 
@@ -155,8 +157,9 @@ def track(ego: jax.Array, path: Path, stop_at_end: jax.Array, prev_errors: jax.A
     ``stop_check`` may drive on, see ``make_episode``). Without a path, and past the last
     waypoint of one, it drives the planner's stopping manoeuvre
     (``stopping.stop_control``: braking towards the centre of the lane on ``road`` that
-    holds the ego), the one every node of a ``stop_check`` planner's tree was checked
-    to be able to execute safely. ``prev_errors`` are the errors of the previous step
+    holds the ego, at ``stop_decel``), the one every node of a ``stop_check`` planner's
+    tree was checked to be able to execute safely (at the planner's own, gentler
+    ``stop_decel``). ``prev_errors`` are the errors of the previous step
     (the D term); pass this step's own on a first step."""
     p = cfg.planner
     last = jnp.maximum(path.length - 1, 0)
@@ -174,7 +177,8 @@ def track(ego: jax.Array, path: Path, stop_at_end: jax.Array, prev_errors: jax.A
     rate = geometry.wrap_angle(errors[0] - prev_errors[0]) / p.dt
     steer = p.kp_heading * errors[0] + p.kd_heading * rate
     control = dynamics.clip_control(jnp.stack([p.speed_gain * (v_ref - ego[3]), steer]), p.vehicle)
-    return jnp.where((path.length > 0) & (nearest < last), control, stop_control(ego, road, p)), errors
+    stop = stop_control(ego, road, p, cfg.stop_decel)
+    return jnp.where((path.length > 0) & (nearest < last), control, stop), errors
 
 
 def problem_of(state: env.EnvState, belief: ObstacleBelief, cfg: ClosedLoopConfig) -> Problem:
@@ -251,6 +255,23 @@ def make_judge(belief: ObstacleBelief, judge: PlannerConfig) -> Callable[..., ja
                                                                         judge)[0]
 
 
+def episode_keys(key: jax.Array, cfg: ClosedLoopConfig) -> tuple[jax.Array, jax.Array]:
+    """``(motion noise key, cycle keys [C])`` of episode ``key``."""
+    k_noise, k_loop = jax.random.split(key)
+    return k_noise, jax.random.split(k_loop, cfg.num_cycles)
+
+
+def perceive_and_plan_keys(cycle_key: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """``(perception key, planning key)`` of one cycle's key."""
+    k_perceive, k_plan = jax.random.split(cycle_key)
+    return k_perceive, k_plan
+
+
+def plan_keys(key: jax.Array, cfg: ClosedLoopConfig) -> jax.Array:
+    """``[C]`` the planning key of every cycle of episode ``key`` (for a replay)."""
+    return jax.vmap(lambda k: perceive_and_plan_keys(k)[1])(episode_keys(key, cfg)[1])
+
+
 def make_episode(cfg: ClosedLoopConfig, perceive: Perceive) -> Callable[[jax.Array, Scenario], Episodes]:
     """``episode(key, scenario) -> Episodes``: one episode from ``scenario`` (module
     docstring), its motion noise, perception and planning keyed by ``key``."""
@@ -278,7 +299,7 @@ def make_episode(cfg: ClosedLoopConfig, perceive: Perceive) -> Callable[[jax.Arr
 
     def cycle(carry, key):
         state, previous = carry
-        k_perceive, k_plan = jax.random.split(key)
+        k_perceive, k_plan = perceive_and_plan_keys(key)
 
         def active(state, previous):
             belief = perceive(k_perceive, state.scenario)
@@ -302,9 +323,8 @@ def make_episode(cfg: ClosedLoopConfig, perceive: Perceive) -> Callable[[jax.Arr
         return (state, path), (rows, info, belief)
 
     def episode(key: jax.Array, scenario: Scenario) -> Episodes:
-        k_noise, k_loop = jax.random.split(key)
+        k_noise, keys = episode_keys(key, cfg)
         start = env.init(scenario, k_noise, cfg.env)
-        keys = jax.random.split(k_loop, cfg.num_cycles)
         (final, _), (rows, info, beliefs) = jax.lax.scan(
             cycle, (start, Path.empty(cfg.planner.max_path_len)), keys
         )

@@ -47,7 +47,8 @@ from jaxav.planning.config import PlannerConfig
 from jaxav.sim.scenario import Scenario, ScenarioConfig, sample
 
 POOLED = "all"  # the results "set" of each planner over the episodes of every set
-POST_PROCESSING = ("evaluation/sweep.py", "evaluation/metrics.py", "evaluation/plots.py", "viz.py")
+POST_PROCESSING = ("evaluation/sweep.py", "evaluation/metrics.py", "evaluation/plots.py", "evaluation/replay.py",
+                   "viz.py")
 # jaxav modules that only orchestrate runs or read finished episodes: outside a chunk's digest
 
 

@@ -14,7 +14,10 @@ heading. It is used twice, with one control law:
    node's own covariance and the obstacles predicted to that time). A node whose stop
    fails is infeasible: the tree holds only states from which the car can stop.
 2. **The closed loop's fallback** (``jaxav.evaluation.closed_loop.track``): a cycle
-   without a path executes the same law at every step.
+   without a path executes the same law at every step, braking harder than the check
+   assumed (``ClosedLoopConfig.stop_decel``, the vehicle's full 6 m/s^2 against the
+   planner's 4): the margin for what the check does not see (perception that changed
+   since the node was planned, the tracker's lag).
 
 What the check assumes of the others (the responsibility rule of a car ahead): a
 vehicle behind the ego in its lane at the node (centre behind the ego's, lateral
@@ -56,12 +59,13 @@ def lane_centre_heading(state: jax.Array, road: Road, cfg: PlannerConfig) -> jax
     return jnp.arctan2(road.lane_center(lane) - state[1], lookahead)
 
 
-def stop_control(state: jax.Array, road: Road, cfg: PlannerConfig) -> jax.Array:
-    """``[2]`` control of the stopping manoeuvre at ``state [4]``: deceleration
-    ``stop_decel`` and the steering angle ``stop_gain`` times the heading error to
-    ``lane_centre_heading``."""
+def stop_control(state: jax.Array, road: Road, cfg: PlannerConfig, decel: float | None = None) -> jax.Array:
+    """``[2]`` control of the stopping manoeuvre at ``state [4]``: deceleration ``decel``
+    (default ``stop_decel``, what the check assumes) and the steering angle
+    ``stop_gain`` times the heading error to ``lane_centre_heading``."""
     steer = cfg.stop_gain * wrap_angle(lane_centre_heading(state, road, cfg) - state[2])
-    return clip_control(jnp.stack([-jnp.asarray(cfg.stop_decel, jnp.float32), steer]), cfg.vehicle)
+    decel = cfg.stop_decel if decel is None else decel
+    return clip_control(jnp.stack([-jnp.asarray(decel, jnp.float32), steer]), cfg.vehicle)
 
 
 def stop_poses(state: jax.Array, road: Road, cfg: PlannerConfig) -> tuple[jax.Array, jax.Array]:

@@ -1,0 +1,142 @@
+"""One closed-loop episode again, cycle by cycle, and its animation.
+
+``replay(cfg, perceive, key, scenario)`` runs the episode (``closed_loop.make_episode``,
+the same keys, so the same episode as in a sweep) and recovers what ``Episodes`` does
+not keep: the true vehicles at every step (the traffic is a pure function of the
+executed ego states, ``traffic.step``) and each cycle's tree and chosen path (the
+replanner is a pure function of the cycle's state, beliefs, previous path and key).
+``save_animation`` draws it as a GIF: the true boxes moving, the beliefs of the cycle
+with their 2-sigma ellipses, the tree and the chosen path, the executed trajectory and
+the judged risk.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import pathlib
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxav.evaluation import closed_loop
+from jaxav.planning.pu_rrt import make_replanner
+from jaxav.planning.types import Path
+from jaxav.sim import env, traffic
+from jaxav.sim.scenario import Scenario
+
+
+@dataclasses.dataclass(frozen=True)
+class Replay:
+    """One episode (NumPy): ``S`` steps, ``C`` cycles, ``N`` tree nodes."""
+
+    episode: closed_loop.Episodes  # unbatched
+    vehicles: np.ndarray  # [S + 1, V, 7] true boxes at every step, the start first
+    valid: np.ndarray  # [V] bool
+    paths: Path  # [C] the path each cycle tracked
+    tree_state: np.ndarray  # [C, N, 4]
+    tree_parent: np.ndarray  # [C, N]
+    tree_nodes: np.ndarray  # [C] nodes in use
+    iterations: np.ndarray  # [C] tree samples of each recomputed cycle (as episode.iterations)
+
+
+def replay(cfg: closed_loop.ClosedLoopConfig, perceive: closed_loop.Perceive, key: jax.Array,
+           scenario: Scenario) -> Replay:
+    """Episode ``key`` from ``scenario`` (unbatched) with its traffic and its cycles' trees."""
+    episode = jax.jit(closed_loop.make_episode(cfg, perceive))(key, scenario)
+    steps, cycles = cfg.replan_every, cfg.num_cycles
+    ego = episode.ego
+
+    def move(vehicles, ego_state):  # env.step's traffic update from the executed ego state
+        box = scenario.replace(ego_state=ego_state).ego_box
+        nxt = traffic.step(vehicles, box, ego_state[3], cfg.env.dt, cfg.env.scenario.traffic)
+        return nxt, nxt.boxes
+
+    _, boxes = jax.lax.scan(move, scenario.vehicles, ego[:-1])
+    vehicles = jnp.concatenate([scenario.vehicles.boxes[None], boxes])
+    replan = jax.jit(make_replanner(cfg.planner))
+    previous, paths, trees, iterations = Path.empty(cfg.planner.max_path_len), [], [], []
+    for c, k_plan in enumerate(closed_loop.plan_keys(key, cfg)):
+        if int(episode.status[c]) < 0:  # the episode was over
+            break
+        state = env.EnvState(scenario=scenario.replace(ego_state=ego[c * steps]), key=key, step=jnp.asarray(0),
+                             collided=jnp.asarray(False), off_road=jnp.asarray(False), reached=jnp.asarray(False),
+                             done=jnp.asarray(False), clearance=jnp.asarray(jnp.inf),
+                             distance_travelled=jnp.asarray(0.0))
+        belief = jax.tree.map(lambda x: x[c], episode.beliefs)
+        result = replan(k_plan, closed_loop.problem_of(state, belief, cfg), previous)
+        previous = result.path
+        paths.append(result.path)
+        trees.append(result.tree)
+        iterations.append(int(result.stats.iterations))
+    stack = lambda xs: jax.tree.map(lambda *a: np.stack([np.asarray(x) for x in a]), *xs)  # noqa: E731
+    tree = stack(trees)
+    return Replay(episode=jax.tree.map(np.asarray, episode), vehicles=np.asarray(vehicles),
+                  valid=np.asarray(scenario.vehicles.valid), paths=stack(paths), tree_state=tree.state,
+                  tree_parent=tree.parent, tree_nodes=tree.num_nodes, iterations=np.asarray(iterations))
+
+
+def save_animation(path: str | pathlib.Path, run: Replay, scenario: Scenario, cfg: closed_loop.ClosedLoopConfig,
+                   title: str = "", every: int = 2, n_std: float = 2.0) -> pathlib.Path:
+    """An animated GIF of ``run``, one frame every ``every`` steps (matplotlib's Pillow
+    writer): the road and clutter, the true boxes (blue; the vehicle hit red), the
+    cycle's beliefs with their ``n_std`` ellipses (green), its tree (grey) and chosen
+    path (black), the executed trajectory (red) and, below, the judged risk."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.animation import FuncAnimation, PillowWriter
+
+    from jaxav.planning import risk as risk_lib
+    from jaxav.planning.plot import uncertainty_ellipse
+    from jaxav.viz import draw_boxes, plot_scenario
+
+    ep, dt = run.episode, cfg.env.dt
+    steps_taken = int(ep.steps)
+    fig, (ax, ax_risk) = plt.subplots(2, 1, figsize=(12, 6), gridspec_kw={"height_ratios": [3, 1]})
+    outcome = "collision" if bool(ep.collided) else ("goal" if bool(ep.reached) else "timeout")
+    fault = closed_loop.FAULTS[int(ep.fault)] if bool(ep.collided) else ""
+
+    def frame(step):
+        ax.clear()
+        ax_risk.clear()
+        cycle = min(step // cfg.replan_every, len(run.tree_nodes) - 1)
+        plot_scenario(ax, scenario.replace(vehicles=scenario.vehicles.replace(valid=jnp.zeros_like(
+            scenario.vehicles.valid))))
+        draw_boxes(ax, run.vehicles[step][run.valid], "tab:blue", "true vehicles")
+        belief = jax.tree.map(lambda x: x[cycle], ep.beliefs)
+        shown = np.asarray(belief.valid, bool)
+        draw_boxes(ax, np.asarray(belief.boxes())[shown], "tab:green", "beliefs of the cycle", lw=0.8)
+        cov = np.asarray(risk_lib.obstacle_covariance(belief, cfg.judge))[shown]
+        for centre, c in zip(np.asarray(belief.centre)[shown], cov):
+            ax.add_patch(uncertainty_ellipse(centre, c, n_std, fc="tab:green", alpha=0.2, ec="none"))
+        n = int(run.tree_nodes[cycle])
+        xy, parent = run.tree_state[cycle, :n, :2], run.tree_parent[cycle, :n]
+        has = parent >= 0
+        ax.plot(np.stack([xy[has, 0], xy[parent[has], 0]]), np.stack([xy[has, 1], xy[parent[has], 1]]),
+                color="0.7", lw=0.3)
+        p = jax.tree.map(lambda x: x[cycle], run.paths)
+        m = int(np.sum(p.valid))
+        ax.plot(p.states[:m, 0], p.states[:m, 1], "k-", lw=1.5, label=f"cycle {cycle + 1}: path")
+        ax.plot(ep.ego[:step + 1, 0], ep.ego[:step + 1, 1], color="tab:red", lw=1.5, label="executed")
+        ego_box = np.asarray(scenario.replace(ego_state=jnp.asarray(ep.ego[step])).ego_box)[None]
+        draw_boxes(ax, ego_box, "tab:red", "ego", fill=True, alpha=0.5)
+        ax.plot(*ep.goal, "*", color="gold", ms=12, mec="k", label="goal")
+        ax.set_title(f"{title}  t = {step * dt:.1f} s  ({outcome}{', ' + fault if fault else ''})")
+        ax.legend(loc="upper right", fontsize=6, ncol=3)
+        t = dt * np.arange(1, steps_taken + 1)
+        ax_risk.semilogy(t, np.maximum(ep.risk[:steps_taken], 1e-12), color="tab:red")
+        ax_risk.axvline(step * dt, color="k", lw=0.8)
+        ax_risk.axhline(1.0 - cfg.judge.p_safe, color="k", ls="--", lw=0.8)
+        ax_risk.set_ylim(1e-8, 2.0)
+        ax_risk.set_xlim(0.0, max(steps_taken, 1) * dt)
+        ax_risk.set_xlabel("time [s]")
+        ax_risk.set_ylabel("judged risk")
+
+    animation = FuncAnimation(fig, frame, frames=range(0, steps_taken + 1, every))
+    path = pathlib.Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    animation.save(path, writer=PillowWriter(fps=round(1.0 / (dt * every))))
+    plt.close(fig)
+    return path

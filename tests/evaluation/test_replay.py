@@ -1,0 +1,37 @@
+"""The replay of one episode: traffic that matches the recorded clearances, each
+cycle's plan as recorded (the same tree samples), and a GIF with its frames."""
+
+import dataclasses
+
+import jax
+import numpy as np
+from PIL import Image
+
+from jaxav.config import load_config
+from jaxav.evaluation import closed_loop as cl
+from jaxav.evaluation import replay as R
+from jaxav.evaluation.perception import PerceptionConfig, make_perceive
+from jaxav.sim import env
+from jaxav.sim.scenario import ScenarioConfig, sample
+
+PLANNER = dataclasses.replace(load_config("configs/planner/pu_rrt.py"), max_iterations=30, max_nodes=600,
+                              max_path_len=96)
+
+
+def test_replay_reproduces_the_episode_and_draws_it(tmp_path):
+    cfg = cl.ClosedLoopConfig(env=env.EnvConfig(max_steps=15), planner=PLANNER,
+                              perception=PerceptionConfig(mode="ground_truth"))
+    perceive = make_perceive(cfg.perception)
+    key, scenario = jax.random.key(7), sample(jax.random.key(8), ScenarioConfig(num_vehicles=(12, 16)))
+    run = R.replay(cfg, perceive, key, scenario)  # make_episode, as a rollout runs it, then the cycles again
+    ep = run.episode
+    steps = int(ep.steps)
+    for t in range(steps):  # the replayed traffic gives the recorded clearance (env.clearance) at every step
+        now = scenario.replace(ego_state=ep.ego[t + 1], vehicles=scenario.vehicles.replace(boxes=run.vehicles[t + 1]))
+        np.testing.assert_allclose(env.clearance(now), ep.clearance[t], rtol=1e-5, atol=1e-5)
+    planned = ep.status >= 0
+    assert len(run.tree_nodes) == planned.sum() and (run.tree_nodes > 0).all()
+    np.testing.assert_array_equal(run.iterations, ep.iterations[planned])  # the same plans, cycle by cycle
+    gif = R.save_animation(tmp_path / "episode.gif", run, scenario, cfg, every=3)
+    with Image.open(gif) as image:
+        assert image.n_frames == len(range(0, steps + 1, 3))
