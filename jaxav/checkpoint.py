@@ -72,7 +72,8 @@ def _tuples(value: Any) -> Any:
 
 def config_from_dict(cls: type, data: dict[str, Any], where: str = "config") -> Any:
     """The ``cls`` configuration of ``config_to_dict`` output ``data``: nested dicts
-    become the field's dataclass, lists become tuples; fields missing from ``data``
+    become the field's dataclass (lists of them a ``tuple[Dataclass, ...]`` field),
+    other lists become tuples; fields missing from ``data``
     take their defaults. Raises ``CheckpointError`` naming ``where`` and the field for
     an unknown field or a value the dataclass rejects."""
     if not isinstance(data, dict):
@@ -85,8 +86,13 @@ def config_from_dict(cls: type, data: dict[str, Any], where: str = "config") -> 
     values = {}
     for name, value in data.items():
         kind = hints[name]
+        args = typing.get_args(kind)
         if dataclasses.is_dataclass(kind):
             values[name] = config_from_dict(kind, value, f"{where}.{name}")
+        elif typing.get_origin(kind) is tuple and args[1:] == (Ellipsis,) and dataclasses.is_dataclass(args[0]):
+            if not isinstance(value, list):
+                raise CheckpointError(f"{where}.{name}: expected a list of {args[0].__name__}, got {value!r}")
+            values[name] = tuple(config_from_dict(args[0], v, f"{where}.{name}[{i}]") for i, v in enumerate(value))
         else:
             values[name] = _tuples(value)
     try:

@@ -130,10 +130,19 @@ def test_compare_puts_two_evaluations_side_by_side(tmp_path, capsys):
     assert exit_info.value.code == 2 and "missing/results.json" in capsys.readouterr().err
 
 
-def test_traffic_survey_prints_both_generators_per_set(capsys):
-    assert main(["traffic", "--config", "configs/eval/tiny.py", "--scenes", "8"]) == 0
-    out = capsys.readouterr().out
-    assert "| t1 | headway_cap |" in out and "| t1 | idm_equilibrium |" in out and "| t4 | idm_equilibrium |" in out
+def test_traffic_survey_of_an_equilibrium_set():
+    """Nobody brakes hard at t = 0, every start is savable, the density is the count over
+    the road (one compilation: the CLI surveys each set with both generators)."""
+    from jaxav.sim import survey
+    from jaxav.sim.env import EnvConfig
+    from jaxav.sim.scenario import ScenarioConfig
+
+    cfg = ScenarioConfig(num_vehicles=(10, 14))
+    r = survey.survey(jax.random.key(0), cfg, EnvConfig(max_steps=30), 8)
+    assert r["hard_braking_t0"] == 0.0 and r["unsavable"] == 0.0 and 10 <= r["vehicles"] <= 14
+    np.testing.assert_allclose(r["density_per_km_lane"], r["vehicles"] / 0.12 / 4)
+    assert 0.0 < r["speed_t0"] <= 12.0 and r["ego_speed_t0"] <= 10.0
+    assert "| t1 | idm_equilibrium |" in survey.format_table([("t1", "idm_equilibrium", r)])
 
 
 def test_replay_names_a_bad_episode_and_a_missing_results_file(tmp_path, capsys):
