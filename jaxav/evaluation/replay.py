@@ -44,7 +44,7 @@ def replay(cfg: closed_loop.ClosedLoopConfig, perceive: closed_loop.Perceive, ke
            scenario: Scenario) -> Replay:
     """Episode ``key`` from ``scenario`` (unbatched) with its traffic and its cycles' trees."""
     episode = jax.jit(closed_loop.make_episode(cfg, perceive))(key, scenario)
-    steps, cycles = cfg.replan_every, cfg.num_cycles
+    steps = cfg.replan_every
     ego = episode.ego
 
     def move(vehicles, ego_state):  # env.step's traffic update from the executed ego state

@@ -166,7 +166,7 @@ def extend(
     ``[]``: lane-steps evaluated, and those evaluated for running lanes (the rest is
     padding)."""
     m, s_max = active.shape[0], cfg.max_steps
-    half, goal, obs = problem.ego_half_extent, problem.goal, problem.obstacles
+    goal = problem.goal
     lane_ids = jnp.arange(m)
 
     def lane_step(state, cov, prev_errors, target, time, depth, spent):

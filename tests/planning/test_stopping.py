@@ -3,7 +3,6 @@ the turn back into one lane, a stopped car within and beyond reach, braking foll
 
 import dataclasses
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
