@@ -131,8 +131,8 @@ def chance_ok(risk: jax.Array, spent: jax.Array, cfg: PlannerConfig) -> jax.Arra
 
 def prediction_variance(time: jax.Array, accel_var: float, horizon: float = jnp.inf) -> jax.Array:
     """Variance (m^2) along an obstacle's heading of its predicted position ``time`` s
-    ahead when its acceleration is white with variance ``accel_var`` (m/s^2)^2 held over
-    the horizon: ``x(t) = x + v t + a t^2 / 2`` gives ``accel_var t^4 / 4``, frozen after
+    ahead when it holds an unknown acceleration ``a`` of variance ``accel_var``
+    (m/s^2)^2: ``x(t) = x + v t + a t^2 / 2`` gives ``accel_var t^4 / 4``, frozen after
     ``horizon`` s. It is what the constant-velocity prediction leaves out of ``S_j(t)``
     for traffic that brakes and accelerates (IDM): 0.25 m/s^2 gives 0.125 m of std
     after 1 s, 0.5 m after 2 s and 1.1 m from 3 s on."""

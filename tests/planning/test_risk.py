@@ -161,3 +161,30 @@ def test_misdetection_filter_needs_both_entropy_and_mutual_information(entropy, 
         entropy=jnp.array([entropy]), mutual_info=jnp.array([mutual_info]), existence=jnp.array([existence]))
     assert bool(risk.kept_obstacles(obs, CFG)[0]) == kept
     assert bool(risk.kept_obstacles(obs, PlannerConfig(max_entropy=np.inf, max_mutual_info=np.inf))[0])
+
+
+def test_prediction_growth_is_the_acceleration_variance_along_each_heading():
+    """Growth ``accel_var min(t, T)^4 / 4 u u^T`` added to each obstacle's covariance
+    gives the SciPy oracle's Eq. 22 with that covariance written out; per-obstacle
+    times ``[K]`` broadcast; frozen after the horizon."""
+    rng = np.random.default_rng(3)
+    obs = random_obstacles(rng, 4, np.zeros(2), spread=6.0)
+    s_j = np.asarray(risk.obstacle_covariance(obs, PlannerConfig()), float)
+    pose, pose_cov = np.array([0.3, -0.2, 0.4]), 0.05 * np.eye(3)
+    accel_var, horizon = 0.3**2, 2.5
+    for time in (0.7, 2.0, 4.0):
+        g = accel_var * min(time, horizon) ** 4 / 4
+        u = np.stack([np.cos(np.asarray(obs.yaw, float)), np.sin(np.asarray(obs.yaw, float))], -1)
+        want = scipy_risk(pose, pose_cov, time, obs, s_j + g * np.einsum("ki,kj->kij", u, u))
+        got, _ = risk.pose_checks(jnp.asarray(pose, jnp.float32), jnp.asarray(pose_cov, jnp.float32),
+                                  jnp.full(4, time), jnp.asarray(EGO_HALF), obs, jnp.asarray(s_j, jnp.float32),
+                                  obs.valid, accel_var, horizon)
+        np.testing.assert_allclose(float(got), want, rtol=2e-4, atol=1e-7)
+
+
+def test_chance_ok_per_waypoint_and_over_the_path():
+    waypoint, path = PlannerConfig(p_safe=0.99), PlannerConfig(p_safe=0.99, chance_bound="path")
+    r = jnp.array([0.004, 0.004, 0.004])
+    assert bool(risk.chance_ok(r, 0.0, waypoint)) and not bool(risk.chance_ok(r, 0.0, path))  # 0.012 > 0.01
+    assert bool(risk.chance_ok(r[:2], 0.0, path)) and not bool(risk.chance_ok(r[:2], 0.003, path))
+    assert bool(risk.chance_ok(jnp.array(0.5), 0.0, PlannerConfig(chance_constraint=False)))
