@@ -196,6 +196,15 @@ def problem_of(state: env.EnvState, belief: ObstacleBelief, cfg: ClosedLoopConfi
     )
 
 
+def _nearest_vehicle(state: env.EnvState) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """Slot ``[]``, box ``[7]`` and pose in the ego frame ``[3]`` of the vehicle nearest
+    the ego box (the one hit, after a collision)."""
+    sc = state.scenario
+    hit = jnp.argmin(env.vehicle_gaps(sc))
+    box = sc.vehicles.boxes[hit]
+    return hit, box, geometry.transform_poses(box[jnp.array([0, 1, 6])], sc.ego_state[:3])
+
+
 def contact_of(state: env.EnvState, belief: ObstacleBelief, time: jax.Array, radius: float
                ) -> tuple[jax.Array, jax.Array]:
     """``(contact [3], perceived [])`` of the vehicle nearest the ego box in ``state``
@@ -203,9 +212,7 @@ def contact_of(state: env.EnvState, belief: ObstacleBelief, time: jax.Array, rad
     whether a valid belief moved ``time`` s with its velocity lies within ``radius`` m of
     it."""
     sc = state.scenario
-    hit = jnp.argmin(env.vehicle_gaps(sc))
-    box = sc.vehicles.boxes[hit]
-    rel = geometry.transform_poses(box[jnp.array([0, 1, 6])], sc.ego_state[:3])
+    hit, box, rel = _nearest_vehicle(state)
     predicted = belief.centre + belief.velocity * time
     perceived = jnp.any(belief.valid & (jnp.linalg.norm(predicted - box[:2], axis=-1) <= radius))
     return jnp.stack([rel[0], rel[1], sc.vehicles.speed[hit]]), perceived
@@ -229,9 +236,7 @@ def fault_of(final: env.EnvState, ego: jax.Array, savable: jax.Array, dt: float)
     where the vehicle hit lies in the ego frame: ahead in line (lateral overlap of the
     two widths), behind in line (the ego cut in front of it), or alongside."""
     sc = final.scenario
-    hit = jnp.argmin(env.vehicle_gaps(sc))
-    box = sc.vehicles.boxes[hit]
-    rel = geometry.transform_poses(box[jnp.array([0, 1, 6])], sc.ego_state[:3])
+    _, box, rel = _nearest_vehicle(final)
     in_line = jnp.abs(rel[1]) < 0.5 * (sc.ego_size[1] + box[4])
     window = round(KEPT_LANE_S / dt)
     index = jnp.arange(ego.shape[0])
