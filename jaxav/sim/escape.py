@@ -52,10 +52,15 @@ def escape_control(state: env.EnvState, lane_y: jax.Array, speed_law: jax.Array,
     return jnp.stack([accel, steer])
 
 
+def noise_free(cfg: env.EnvConfig) -> env.EnvConfig:
+    """``cfg`` without motion noise and without a step limit (the oracle's true world)."""
+    return dataclasses.replace(cfg, motion_noise=((0.0,) * 3,) * 3, max_steps=10**9)
+
+
 def savable(scenario: Scenario, cfg: env.EnvConfig, escape: EscapeConfig = EscapeConfig()) -> jax.Array:
     """``[]`` bool: some escape manoeuvre (module docstring) keeps the ego of ``scenario``
     collision-free for ``escape.horizon`` s. Jittable; vmap over scenarios."""
-    quiet = dataclasses.replace(cfg, motion_noise=((0.0,) * 3,) * 3, max_steps=10**9)
+    quiet = noise_free(cfg)
     road = scenario.road
     lanes = jnp.clip(scenario.ego_lane + jnp.array([-1, 0, 1]), 0, road.num_lanes - 1)
     lane_y = jnp.repeat(road.lane_center(lanes), 2)

@@ -35,7 +35,7 @@ COLUMNS = (
 def _roll(scenario: Scenario, cfg: env.EnvConfig):
     """Accelerations at t = 0 ``[V]``, traffic speeds ``[S, V]`` and positions after 1 s
     ``[V, 2]`` of one scene with the ego as an IDM driver in its lane."""
-    quiet = dataclasses.replace(cfg, motion_noise=((0.0,) * 3,) * 3, max_steps=10**9)
+    quiet = escape.noise_free(cfg)
     tcfg = cfg.scenario.traffic
     v = scenario.vehicles
     gap, lead = traffic.leaders(v, scenario.ego_box, scenario.ego_state[3], tcfg)
