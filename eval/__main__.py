@@ -193,8 +193,7 @@ def traffic(argv: list[str]) -> int:
         parser.error(str(e))
     rows = []
     for i, s in enumerate(cfg.sets):
-        for start in ("headway_cap", s.scenario.traffic_start) if s.scenario.traffic_start != "headway_cap" else (
-                "headway_cap",):
+        for start in dict.fromkeys(("headway_cap", s.scenario.traffic_start)):  # the earlier generator first
             key = jax.random.fold_in(jax.random.key(args.seed), i)
             scenario = dataclasses.replace(s.scenario, traffic_start=start)
             rows.append((s.name, start, survey.survey(key, scenario, cfg.loop.env, args.scenes)))
