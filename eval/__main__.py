@@ -37,7 +37,7 @@ DEFAULT_MODEL = "checkpoints/cpu"
 
 
 def closed_loop(argv: list[str]) -> int:
-    from jaxav.evaluation import sweep
+    from jaxav.closed_loop import sweep
 
     parser = argparse.ArgumentParser(prog="python -m eval", description=__doc__.splitlines()[0])
     parser.add_argument("--config", default=DEFAULT_CONFIG, help="evaluation configuration file (EvalConfig)")
@@ -50,7 +50,7 @@ def closed_loop(argv: list[str]) -> int:
         if not isinstance(cfg, sweep.EvalConfig):
             raise ConfigError(f"{args.config}: get_config() returned {type(cfg).__name__}, expected EvalConfig")
         start = time.perf_counter()
-        results = sweep.run(cfg, args.model, args.out)
+        results = sweep.run_sweep(cfg, args.model, args.out)
     except (ConfigError, checkpoint.CheckpointError, SurrogateError) as e:
         parser.error(str(e))
     out = pathlib.Path(args.out)
@@ -63,7 +63,7 @@ def closed_loop(argv: list[str]) -> int:
 
 
 def compare(argv: list[str]) -> int:
-    from jaxav.evaluation import metrics
+    from jaxav.closed_loop import outcomes
 
     parser = argparse.ArgumentParser(prog="python -m eval compare",
                                      description="Two closed-loop evaluations side by side (Markdown).")
@@ -80,7 +80,7 @@ def compare(argv: list[str]) -> int:
         except (OSError, ValueError, KeyError) as e:
             parser.error(f"{path}: not a closed-loop results file ({type(e).__name__}: {e})")
     names = tuple(args.names) if args.names else (pathlib.Path(args.a).name, pathlib.Path(args.b).name)
-    table = metrics.comparison_table(results[0], results[1], names)
+    table = outcomes.comparison_table(results[0], results[1], names)
     if table.count("\n") < 2:
         parser.error(f"{args.a} and {args.b} share no (set, planner) row")
     if args.out:
@@ -93,7 +93,7 @@ def compare(argv: list[str]) -> int:
 def scene(argv: list[str]) -> int:
     import matplotlib.pyplot as plt
 
-    from jaxav import viz
+    from jaxav.sim import figures
     from jaxav.sim import lidar
     from jaxav.sim.scenario import sample
 
@@ -113,11 +113,11 @@ def scene(argv: list[str]) -> int:
     scan = jax.jit(lidar.scan, static_argnums=2)(key_scan, scenario, lidar_cfg)
 
     fig, ax = plt.subplots(figsize=(14, 4.5))
-    viz.plot_scenario(ax, scenario)
-    viz.plot_points_world(ax, scan.points, scan.valid, scan.instance, scenario.ego_state, lidar_cfg.mount_height)
+    figures.plot_scenario(ax, scenario)
+    figures.plot_points_world(ax, scan.points, scan.valid, scan.instance, scenario.ego_state, lidar_cfg.mount_height)
     ax.legend(loc="upper right", fontsize=7, ncol=5)
     ax.set_title(f"Simulated highway, seed {args.seed}: {int(scan.valid.sum())} LiDAR returns")
-    path = viz.save_figure(fig, pathlib.Path(args.out) / "scene.png")
+    path = figures.save_figure(fig, pathlib.Path(args.out) / "scene.png")
 
     labels = scan.labels
     seen = np.asarray(labels.valid & (labels.num_points > 0))
@@ -135,9 +135,9 @@ def scene(argv: list[str]) -> int:
 
 
 def replay(argv: list[str]) -> int:
-    from jaxav.evaluation import replay as replay_lib
-    from jaxav.evaluation import sweep
-    from jaxav.evaluation.perception import make_perceive
+    from jaxav.closed_loop import replay as replay_lib
+    from jaxav.closed_loop import sweep
+    from jaxav.closed_loop.perceive import make_perceive
 
     parser = argparse.ArgumentParser(prog="python -m eval replay", description="One episode as an animated GIF.")
     parser.add_argument("out", help="output folder of a closed-loop evaluation (holds results.json)")
@@ -172,7 +172,7 @@ def replay(argv: list[str]) -> int:
     path = replay_lib.save_animation(gif, run, scenario, loop, title=f"{set_name}/{index} {planner.name}")
     ep = run.episode
     print(json.dumps({"gif": str(path), "collided": bool(ep.collided), "reached": bool(ep.reached),
-                      "steps": int(ep.steps), "fault": replay_lib.closed_loop.FAULTS[int(ep.fault)]}, indent=2))
+                      "steps": int(ep.steps), "fault": replay_lib.rollout.FAULTS[int(ep.fault)]}, indent=2))
     return 0
 
 

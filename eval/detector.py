@@ -25,9 +25,11 @@ import pathlib
 
 import jax
 
-from jaxav import checkpoint, viz
+from jaxav import checkpoint
+from jaxav.perception.figures import plot_uncertainty_profiles
+from jaxav.sim.figures import save_figure
 from jaxav.data import dataset, kitti
-from jaxav.perception import evaluation, metrics
+from jaxav.perception import metrics, scoring
 from jaxav.perception import surrogate as surrogate_lib
 from train.config import TrainConfig
 from train.log import to_json
@@ -82,8 +84,8 @@ def main(argv: list[str] | None = None) -> int:
     key = jax.random.key(args.seed)
 
     val = dataset.make_source(data_cfg, "val")
-    source = evaluation.FirstFrames(val, args.frames)
-    matches = evaluation.match_source(
+    source = scoring.FirstFrames(val, args.frames)
+    matches = scoring.match_source(
         model, source, data_cfg, batch_size, args.seed, jax.random.fold_in(key, 0), args.samples, progress=True
     )
     results = metrics.evaluate(matches)
@@ -92,33 +94,33 @@ def main(argv: list[str] | None = None) -> int:
     (out / "metrics.md").write_text(table)
     print(f"Detector {model_dir} on {len(matches)} val frames:\n\n{table}")
 
-    profiles = evaluation.uncertainty_profiles(matches)
+    profiles = scoring.uncertainty_profiles(matches)
     title = (
         f"Predicted std of the {len(profiles.distance)} true positives (BEV IoU > 0.5): "
         "location sqrt(var_lon + var_lat), width, length"
     )
-    fig = viz.plot_uncertainty_profiles(
-        profiles.distance, profiles.azimuth, profiles.sigma, evaluation.PROFILE_QUANTITIES, title
+    fig = plot_uncertainty_profiles(
+        profiles.distance, profiles.azimuth, profiles.sigma, scoring.PROFILE_QUANTITIES, title
     )
-    print(f"Fig. 6: {viz.save_figure(fig, out / 'fig6.png')}")
+    print(f"Fig. 6: {save_figure(fig, out / 'fig6.png')}")
 
     if not args.no_surrogate:
         simulated = isinstance(val, dataset.SimulatedSource)
-        hidden = [evaluation.hidden_vehicles(val, i, data_cfg) for i in range(len(source))] if simulated else None
-        bev = evaluation.bev_range(data_cfg)
+        hidden = [scoring.hidden_vehicles(val, i, data_cfg) for i in range(len(source))] if simulated else None
+        bev = scoring.bev_range(data_cfg)
         surrogate = surrogate_lib.fit(matches, bev, hidden, seed=args.seed)
         path = surrogate_lib.save(model_dir / surrogate_lib.FILE_NAME, surrogate)
         # Fidelity on frames the surrogate was not fitted to: fit on the first half, score on the second.
         half = len(matches) // 2
         first = surrogate_lib.fit(matches[:half], bev, hidden[:half] if hidden else None, seed=args.seed)
         held_out, held_out_hidden = matches[half:], hidden[half:] if hidden else None
-        sampled = evaluation.surrogate_matches(
+        sampled = scoring.surrogate_matches(
             jax.random.fold_in(key, 1), first, held_out, held_out_hidden, model.cfg.max_detections
         )
         results_held_out = metrics.evaluate(held_out)
         surrogate_results = metrics.evaluate(sampled)
         _write_json(out / "surrogate_metrics.json", surrogate_results)
-        comparison = evaluation.comparison_markdown(
+        comparison = scoring.comparison_markdown(
             {"detector": results_held_out, "surrogate": surrogate_results}, KEY_METRICS
         )
         (out / "surrogate.md").write_text(comparison)
@@ -132,13 +134,13 @@ def main(argv: list[str] | None = None) -> int:
             real = dataset.kitti_source(kitti_root, "all")
         except kitti.KittiFormatError as e:
             parser.error(str(e))
-        kitti_matches = evaluation.match_source(
+        kitti_matches = scoring.match_source(
             model, real, data_cfg, batch_size, args.seed, jax.random.fold_in(key, 2), args.samples
         )
         kitti_results = metrics.evaluate(kitti_matches)
         _write_json(out / "kitti_metrics.json", kitti_results)
         print(f"KITTI {kitti_root}: {len(real)} frames\n")
-        print(evaluation.comparison_markdown({"KITTI": kitti_results}, KEY_METRICS))
+        print(scoring.comparison_markdown({"KITTI": kitti_results}, KEY_METRICS))
     else:
         print(f"KITTI check skipped: no directory {kitti_root}")
     return 0

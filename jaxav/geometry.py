@@ -8,13 +8,16 @@ leading axes where stated; vmap them for anything else.
 
 from __future__ import annotations
 
+import math
+
 import jax
 import jax.numpy as jnp
 
 
 def wrap_angle(angle: jax.Array) -> jax.Array:
-    """Wraps angles to [-pi, pi)."""
-    return (angle + jnp.pi) % (2.0 * jnp.pi) - jnp.pi
+    """Wraps angles to [-pi, pi). Operators only: a NumPy array gives a NumPy array (the
+    host-side KITTI code), a JAX array a JAX array."""
+    return (angle + math.pi) % (2.0 * math.pi) - math.pi
 
 
 def rotation_2d(yaw: jax.Array) -> jax.Array:

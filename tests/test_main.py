@@ -12,7 +12,7 @@ import pytest
 
 from eval.__main__ import main
 from jaxav.config import load_config
-from jaxav.evaluation import closed_loop, sweep
+from jaxav.closed_loop import rollout, sweep
 
 PNG = b"\x89PNG\r\n\x1a\n"
 
@@ -40,7 +40,7 @@ def test_closed_loop_main_job_writes_the_tables_and_figures_and_resumes(tmp_path
     # the tables are the same (a stopped run computes only the chunks whose file is missing).
     table = (tmp_path / "table.md").read_text()
     made = []
-    monkeypatch.setattr(closed_loop, "make_rollout", lambda *a: made.append(a))
+    monkeypatch.setattr(rollout, "make_rollout", lambda *a: made.append(a))
     assert main(["--config", "configs/eval/tiny.py", "--out", str(tmp_path)]) == 0
     assert made == [] and (tmp_path / "table.md").read_text() == table
 

@@ -38,7 +38,7 @@ from tqdm import tqdm
 
 from jaxav import checkpoint
 from jaxav.data import dataset
-from train import evaluation, schedule
+from train import schedule, validation
 from train import step as step_lib
 from train.config import TrainConfig
 from train.log import MetricsLog, to_json
@@ -218,7 +218,7 @@ def _evaluate(run: Run, state: step_lib.TrainState) -> dict[str, float]:
     cfg = run.cfg
     model = nnx.merge(run.graphdef, state.params)
     key = jax.random.fold_in(jax.random.key(cfg.seed), EVAL_STREAM)
-    return evaluation.evaluate(model, run.val_source, cfg.data, cfg.eval_batch_size, cfg.seed, key)
+    return validation.evaluate(model, run.val_source, cfg.data, cfg.eval_batch_size, cfg.seed, key)
 
 
 def train_and_evaluate(cfg: TrainConfig, workdir: str | pathlib.Path) -> dict[str, float]:
@@ -235,7 +235,7 @@ def train_and_evaluate(cfg: TrainConfig, workdir: str | pathlib.Path) -> dict[st
         workdir=workdir,
         parallel=step_lib.make_parallel(jax.devices(), cfg.batch_size),
         train_source=train_source,
-        val_source=evaluation.FirstFrames(val_split, cfg.eval_frames or len(val_split)),
+        val_source=validation.FirstFrames(val_split, cfg.eval_frames or len(val_split)),
         plan=schedule.phases(cfg, len(train_source)),
         graphdef=graphdef,
         abstract_params=abstract_params,

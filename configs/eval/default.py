@@ -7,9 +7,9 @@ import dataclasses
 import pathlib
 
 from jaxav.config import load_config
-from jaxav.evaluation.closed_loop import ClosedLoopConfig
-from jaxav.evaluation.perception import PerceptionConfig
-from jaxav.evaluation.sweep import EvalConfig, ScenarioSet
+from jaxav.closed_loop.rollout import ClosedLoopConfig
+from jaxav.closed_loop.perceive import PerceptionConfig
+from jaxav.closed_loop.sweep import EvalConfig, ScenarioSet
 from jaxav.sim.scenario import ScenarioConfig
 
 PLANNER_DIR = pathlib.Path(__file__).resolve().parents[1] / "planner"

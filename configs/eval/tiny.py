@@ -6,8 +6,8 @@ import dataclasses
 import pathlib
 
 from jaxav.config import load_config
-from jaxav.evaluation.closed_loop import ClosedLoopConfig
-from jaxav.evaluation.perception import PerceptionConfig
+from jaxav.closed_loop.rollout import ClosedLoopConfig
+from jaxav.closed_loop.perceive import PerceptionConfig
 from jaxav.sim.env import EnvConfig
 
 CONFIGS = pathlib.Path(__file__).resolve().parents[1]

@@ -25,8 +25,8 @@ import numpy as np
 
 from eval.bench.common import time_call
 from jaxav.config import load_config
-from jaxav.evaluation import closed_loop, sweep
-from jaxav.evaluation.perception import PerceptionConfig, make_perceive
+from jaxav.closed_loop import rollout, sweep
+from jaxav.closed_loop.perceive import PerceptionConfig, make_perceive
 from jaxav.perception import surrogate as surrogate_lib
 from jaxav.planning.config import PlannerConfig
 
@@ -53,13 +53,13 @@ def _perception(args: argparse.Namespace) -> tuple[PerceptionConfig, surrogate_l
     return PerceptionConfig(mode="ground_truth"), None, info
 
 
-def _measure(loop: closed_loop.ClosedLoopConfig, perceive: closed_loop.Perceive, batch: int, seed: int,
+def _measure(loop: rollout.ClosedLoopConfig, perceive: rollout.Perceive, batch: int, seed: int,
              repeats: int) -> dict[str, Any]:
     """Compile time, run time and outcome of one rollout of ``batch`` episodes."""
     keys, scenarios = sweep.sample_set(sweep.EvalConfig(loop=loop, episodes=batch, chunk=batch, seed=seed), 0)
-    rollout = closed_loop.make_rollout(loop, perceive)
+    run = rollout.make_rollout(loop, perceive)
     t0 = time.perf_counter()
-    compiled = jax.jit(rollout).lower(keys, scenarios).compile()
+    compiled = jax.jit(run).lower(keys, scenarios).compile()
     compile_s = time.perf_counter() - t0
     last = {}
 
@@ -93,7 +93,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                          "not a PlannerConfig")
     perception, surrogate, perception_info = _perception(args)
     perceive = make_perceive(perception, surrogate=surrogate)
-    loop = closed_loop.ClosedLoopConfig(perception=perception, planner=planner)
+    loop = rollout.ClosedLoopConfig(perception=perception, planner=planner)
     load_before = os.getloadavg()[0]
 
     measured: dict[tuple[int, int], dict[str, Any]] = {}

@@ -62,6 +62,7 @@ from flax import struct
 from jaxav import geometry
 from jaxav.config import check_fields
 from jaxav.data import generate, kitti
+from jaxav.datatypes import occlusion_level
 from jaxav.sim import lidar
 from jaxav.sim import scenario as scenario_lib
 
@@ -184,7 +185,7 @@ class SimulatedSource:
             points=scan.points[scan.valid],
             boxes=labels.boxes[keep].astype(np.float64),
             names=np.full(int(keep.sum()), generate.CLASS_NAME),
-            occlusion=np.digitize(labels.occlusion[keep], generate.OCCLUSION_THRESHOLDS).astype(np.int32),
+            occlusion=occlusion_level(labels.occlusion[keep]),
             occluded_fraction=labels.occlusion[keep].astype(np.float64),
         )
 
@@ -299,7 +300,7 @@ def flip_y(points: np.ndarray, boxes: np.ndarray) -> tuple[np.ndarray, np.ndarra
     points, boxes = points.copy(), boxes.copy()
     points[:, 1] *= -1.0
     boxes[:, 1] *= -1.0
-    boxes[:, 6] = kitti.wrap_angle(-boxes[:, 6])
+    boxes[:, 6] = geometry.wrap_angle(-boxes[:, 6])
     return points, boxes
 
 
@@ -310,7 +311,7 @@ def rotate_z(points: np.ndarray, boxes: np.ndarray, angle: float) -> tuple[np.nd
     points, boxes = points.copy(), boxes.copy()
     points[:, :2] = points[:, :2] @ rot.T
     boxes[:, :2] = boxes[:, :2] @ rot.T
-    boxes[:, 6] = kitti.wrap_angle(boxes[:, 6] + angle)
+    boxes[:, 6] = geometry.wrap_angle(boxes[:, 6] + angle)
     return points, boxes
 
 

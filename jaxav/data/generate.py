@@ -41,13 +41,13 @@ from tqdm import tqdm
 from jaxav import config as config_lib
 from jaxav import geometry
 from jaxav.data import kitti
+from jaxav.datatypes import occlusion_level
 from jaxav.sim import lidar
 from jaxav.sim import scenario as scenario_lib
 
 DEFAULT_CONFIG = pathlib.Path(__file__).resolve().parents[2] / "configs" / "sim" / "default.py"
 IMAGE_SIZE = (1242, 375)  # (width, height) pixels of KITTI image 2
 NEAR_PLANE = 0.1  # m, camera depth below which box edges are clipped
-OCCLUSION_THRESHOLDS = (0.3, 0.7)  # occluded fraction -> KITTI levels 0 / 1 / 2
 VAL_EVERY = 5  # frame i is in the validation split when i % VAL_EVERY == VAL_EVERY - 1
 CLASS_NAME = "Car"
 
@@ -135,8 +135,8 @@ def to_kitti_frame(scan: lidar.Scan, calib: kitti.Calibration = KITTI_CALIB) -> 
         boxes=boxes,
         names=[CLASS_NAME] * len(boxes),
         truncation=truncation,
-        occlusion=np.digitize(labels.occlusion[keep], OCCLUSION_THRESHOLDS),
-        alpha=kitti.wrap_angle(rotation_y - np.arctan2(location[:, 0], location[:, 2])),
+        occlusion=occlusion_level(labels.occlusion[keep]),
+        alpha=geometry.wrap_angle(rotation_y - np.arctan2(location[:, 0], location[:, 2])),
         bbox2d=bbox2d,
         score=np.full(len(boxes), np.nan),
         calib=calib,

@@ -33,6 +33,8 @@ import re
 
 import numpy as np
 
+from jaxav.geometry import wrap_angle
+
 VELODYNE_DIR, LABEL_DIR, CALIB_DIR = "velodyne", "label_2", "calib"
 DONT_CARE = "DontCare"
 # The 3D fields KITTI writes for DontCare regions.
@@ -148,11 +150,6 @@ def _normalise(obj, trailing: dict[str, tuple[int, ...]], k: int) -> None:
         if value.shape != shape and not (value.size == 0 and k == 0):
             raise KittiFormatError(f"{field.name}: expected shape {list(shape)}, got {list(value.shape)}")
         object.__setattr__(obj, field.name, value.reshape(shape))
-
-
-def wrap_angle(angle: np.ndarray) -> np.ndarray:
-    """Wraps angles to [-pi, pi)."""
-    return (np.asarray(angle) + np.pi) % (2.0 * np.pi) - np.pi
 
 
 # ----------------------------------------------------------------------------- files

@@ -6,8 +6,9 @@ threshold) of ``MATCH_SETTINGS`` and keeps, as host NumPy arrays, what the datas
 metrics need (``FrameMatches``). Over a list of frames:
 
 - ``average_precision``: KITTI AP|R40, 3D and BEV, IoU 0.7 and 0.5, easy / moderate /
-  hard, with KITTI's difficulty and "ignored" rules (see ``kitti_difficulty``) or their
-  LiDAR-only counterpart for simulated data (``lidar_difficulty``).
+  hard, with a LiDAR-only counterpart of KITTI's difficulty rules (``lidar_difficulty``:
+  distance, occlusion level and points in the box, which need no 2D boxes) for
+  simulated and KITTI-layout frames alike.
 - ``uncertainty_metrics``: on the true positives, the Gaussian NLL of the ground truth
   under ``N(box, total variance)`` (Eq. 12), 1- and 2-sigma coverage, the calibration
   curve and its ECE, Spearman correlations of the predicted sigma with the error, the
@@ -35,14 +36,12 @@ import math
 from collections.abc import Sequence
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 from flax import struct
 from scipy import stats
 
 from jaxav import geometry
-from jaxav.data import kitti
-from jaxav.data.generate import OCCLUSION_THRESHOLDS
+from jaxav.datatypes import occlusion_level
 from jaxav.sim.lidar import VehicleLabels
 
 LEVELS = ("easy", "moderate", "hard")
@@ -54,11 +53,6 @@ UNCERTAINTY_SETTING = ("bev", 0.5)
 NUM_RECALL_POINTS = 40  # AP|R40
 CALIBRATION_LEVELS = tuple(i / 20 for i in range(1, 20))  # central-interval confidences 0.05 .. 0.95
 
-# KITTI's Car difficulty rules (devkit; ``clean_data`` of the Python port OpenPCDet uses).
-KITTI_MIN_HEIGHT = (40.0, 25.0, 25.0)  # px, 2D box height must exceed it
-KITTI_MAX_OCCLUSION = (0, 1, 2)  # KITTI occlusion level (3 = unknown is never counted)
-KITTI_MAX_TRUNCATION = (0.15, 0.30, 0.50)
-KITTI_CLASS, KITTI_NEIGHBOUR_CLASS = "Car", "Van"  # a Van is ignored, never a false positive
 
 
 @dataclasses.dataclass(frozen=True)
@@ -75,7 +69,7 @@ class LidarDifficulty:
     KITTI's. The levels nest (easy within moderate within hard), as KITTI's do."""
 
     max_distance: tuple[float, float, float] = (30.0, 50.0, 70.0)  # m
-    max_occlusion: tuple[int, int, int] = (0, 1, 2)  # KITTI level, see OCCLUSION_THRESHOLDS
+    max_occlusion: tuple[int, int, int] = (0, 1, 2)  # KITTI level, see jaxav.datatypes.occlusion_level
     min_points: tuple[int, int, int] = (50, 20, 5)
 
 
@@ -140,20 +134,6 @@ def _easiest_level(meets: Sequence[np.ndarray]) -> np.ndarray:
     return np.where(meets.any(0), np.argmax(meets, 0), FrameGroundTruth.IGNORED)
 
 
-def kitti_difficulty(bbox_height: np.ndarray, occlusion_level: np.ndarray, truncation: np.ndarray) -> np.ndarray:
-    """KITTI's difficulty ``[...]`` of Car labels: easy / moderate / hard when the 2D box
-    height exceeds 40 / 25 / 25 px, the occlusion level is at most 0 / 1 / 2 and the
-    truncation at most 0.15 / 0.3 / 0.5 (OpenPCDet's port of the devkit: a box of
-    exactly the minimum height is ignored); ``IGNORED`` otherwise."""
-    height, occ, trunc = np.asarray(bbox_height), np.asarray(occlusion_level), np.asarray(truncation)
-    return _easiest_level(
-        [
-            (height > h) & (occ <= o) & (trunc <= t)
-            for h, o, t in zip(KITTI_MIN_HEIGHT, KITTI_MAX_OCCLUSION, KITTI_MAX_TRUNCATION)
-        ]
-    )
-
-
 def lidar_difficulty(
     distance: np.ndarray, occlusion_level: np.ndarray, num_points: np.ndarray, rules: LidarDifficulty = LidarDifficulty()
 ) -> np.ndarray:
@@ -172,49 +152,14 @@ def lidar_difficulty(
 def ground_truth_from_labels(labels: VehicleLabels, rules: LidarDifficulty = LidarDifficulty()) -> FrameGroundTruth:
     """The ground truth of simulated ``VehicleLabels`` (any leading axes): LiDAR-only
     difficulty, the occluded fraction binned into KITTI levels at
-    ``OCCLUSION_THRESHOLDS`` as ``jaxav.data.generate`` writes them."""
+    ``jaxav.datatypes.occlusion_level`` as ``jaxav.data.generate`` writes them."""
     labels = jax.tree.map(np.asarray, labels)
-    level = np.digitize(labels.occlusion, OCCLUSION_THRESHOLDS)
+    level = occlusion_level(labels.occlusion)
     return FrameGroundTruth(
         boxes=labels.boxes,
         difficulty=lidar_difficulty(labels.distance, level, labels.num_points, rules),
         occlusion=labels.occlusion,
         valid=labels.valid,
-    )
-
-
-def ground_truth_from_kitti(
-    frame: kitti.KittiFrame, rule: str = "kitti", capacity: int = 64, rules: LidarDifficulty = LidarDifficulty()
-) -> FrameGroundTruth:
-    """The Car ground truth of a KITTI frame, padded to ``capacity`` boxes (fixed
-    shapes: ``match_frame`` compiles once). ``rule="kitti"`` takes KITTI's difficulty
-    from the 2D boxes (real KITTI); ``rule="lidar"`` the LiDAR-only one from distance,
-    occlusion level and the points in each box (simulated frames, whose 360-degree
-    labels mostly lie outside the camera image). A ``Van`` is always ignored, as KITTI
-    does for Car; other classes and ``DontCare`` regions are left out (KITTI's DontCare
-    test is a 2D-image overlap, which LiDAR detections do not have)."""
-    car, van = frame.names == KITTI_CLASS, frame.names == KITTI_NEIGHBOUR_CLASS
-    keep = car | van
-    count = int(keep.sum())
-    if count > capacity:
-        raise ValueError(f"{count} Car/Van labels exceed the capacity {capacity}")
-    boxes, occlusion = frame.boxes[keep], frame.occlusion[keep]
-    if rule == "kitti":
-        bbox = frame.bbox2d[keep]
-        difficulty = kitti_difficulty(bbox[:, 3] - bbox[:, 1], occlusion, frame.truncation[keep])
-    elif rule == "lidar":
-        inside = geometry.points_in_boxes(jnp.asarray(frame.points[:, :3]), jnp.asarray(boxes, jnp.float32))
-        num_points = np.asarray(inside).sum(0)
-        difficulty = lidar_difficulty(np.hypot(boxes[:, 0], boxes[:, 1]), occlusion, num_points, rules)
-    else:
-        raise ValueError(f"rule {rule!r}: expected 'kitti' or 'lidar'")
-    difficulty = np.where(van[keep], FrameGroundTruth.IGNORED, difficulty)
-    pad = capacity - count
-    return FrameGroundTruth(
-        boxes=np.concatenate([boxes, np.zeros((pad, 7))]),
-        difficulty=np.concatenate([difficulty, np.full(pad, FrameGroundTruth.IGNORED)]),
-        occlusion=np.concatenate([occlusion.astype(np.float64), np.zeros(pad)]),
-        valid=np.arange(capacity) < count,
     )
 
 

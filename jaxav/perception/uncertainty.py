@@ -59,11 +59,6 @@ def aleatoric_variance(log_var: jax.Array) -> jax.Array:
     return jnp.mean(jnp.exp(log_var), 0)
 
 
-def total_variance(boxes: jax.Array, log_var: jax.Array) -> jax.Array:
-    """Eq. 12: total predictive variance ``[..., 7]`` = epistemic (Eq. 3-4) + aleatoric."""
-    return epistemic_variance(boxes) + aleatoric_variance(log_var)
-
-
 def mean_probability(probs: jax.Array) -> jax.Array:
     """The MC-dropout class probability ``[..., K]``: the mean of ``probs [T, ..., K]``."""
     return jnp.mean(probs, 0)

@@ -52,7 +52,7 @@ class BaselinePlanner:
         keep = np.asarray(obs.valid) & ~mis & (np.asarray(obs.existence) >= cfg.min_existence)
         self.keep = np.flatnonzero(keep)
 
-    # One pose (risk.pose_checks, risk.in_road).
+    # One pose (risk.pose_checks, Road.contains).
     def _checks(self, pose, cov, time) -> tuple[float, bool]:
         ea, eb = self.ego_half
         c, s = math.cos(pose[2]), math.sin(pose[2])

@@ -9,7 +9,7 @@ The three planners run the same code; they differ only in these fields
 - CL-RRT: no chance test (exact collision test only), no obstacle uncertainty, no risk
   term in the cost.
 
-Defaults are the authors' parameters (../shared/DESIGN.md) where they exist.
+Defaults are the authors' parameters (docs/reference.md) where they exist.
 """
 
 from __future__ import annotations
@@ -18,12 +18,11 @@ import dataclasses
 import math
 
 from jaxav.config import check_fields
+from jaxav.datatypes import Matrix2, Matrix3
 from jaxav.sim.dynamics import VehicleParams
 
 CHANCE_BOUNDS = ("waypoint", "path")
 
-Matrix2 = tuple[tuple[float, float], tuple[float, float]]
-Matrix3 = tuple[tuple[float, float, float], tuple[float, float, float], tuple[float, float, float]]
 
 
 @dataclasses.dataclass(frozen=True)

@@ -1,20 +1,20 @@
 """Building planning problems and checking them on the host.
 
-``problem_from_scenario`` turns a simulated scene into a ``Problem`` whose obstacle
-beliefs are the true boxes with a given uncertainty (for tests, benchmarks and the
-surrogate perception); the detector fills the same ``ObstacleBelief`` fields later.
+``problem_with_beliefs`` is the problem of a simulated scene with given obstacle
+beliefs (the closed loop's, from perception); ``problem_from_scenario`` takes the true
+boxes with a given uncertainty as the beliefs (tests, benchmarks).
 ``validate_problem`` names the field and value of a bad input (the jitted planner only
 returns ``PlanResult.INVALID_INPUT``).
 """
 
 from __future__ import annotations
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxav.datatypes import ObstacleBelief, belief_from_boxes
 from jaxav.planning.config import PlannerConfig
-from jaxav.planning.types import ObstacleBelief, Problem
+from jaxav.planning.types import Problem
 from jaxav.sim.scenario import Scenario
 
 
@@ -22,63 +22,10 @@ class ProblemError(ValueError):
     """A planning problem the planner cannot accept."""
 
 
-def pack_nearest(belief: ObstacleBelief, capacity: int, nearest_to: jnp.ndarray | None = None) -> ObstacleBelief:
-    """The valid obstacles of ``belief [V]`` packed first into ``capacity`` slots,
-    nearest to the point ``nearest_to [2]`` first when given, else in slot order;
-    beyond ``capacity`` valid obstacles the farthest (or later) ones are dropped.
-    Padding slots are zeros and not valid."""
-    v = belief.valid.shape[0]
-    distance = 0.0 if nearest_to is None else jnp.linalg.norm(belief.centre - nearest_to, axis=-1)
-    order = jnp.argsort(jnp.where(belief.valid, distance, jnp.inf), stable=True)[:capacity]
-    pad = max(capacity - v, 0)
-
-    def pack(x):  # [V, ...] -> [capacity, ...]
-        x = x[order]
-        return jnp.concatenate([x, jnp.zeros((pad,) + x.shape[1:], x.dtype)]) if pad else x
-
-    return jax.tree.map(pack, belief)
-
-
-def belief_from_boxes(
-    boxes: jnp.ndarray, speed: jnp.ndarray, valid: jnp.ndarray, capacity: int,
-    position_std: jnp.ndarray | float = 0.3, extent_std: jnp.ndarray | float = 0.1,
-    nearest_to: jnp.ndarray | None = None,
-) -> ObstacleBelief:
-    """Obstacle beliefs centred on the boxes ``[V, 7]`` moving at ``speed [V]`` along
-    their heading, packed into ``capacity`` slots by ``pack_nearest``, with isotropic
-    position standard deviation ``position_std`` and boundary standard deviation
-    ``extent_std`` (scalars or ``[V]``), existence 1, entropy and MI 0."""
-    v = boxes.shape[0]
-    boxes = jnp.asarray(boxes, jnp.float32)
-    yaw = boxes[:, 6]
-    pos_std = jnp.broadcast_to(jnp.asarray(position_std, jnp.float32), (v,))
-    ext_std = jnp.broadcast_to(jnp.asarray(extent_std, jnp.float32), (v,))
-    belief = ObstacleBelief(
-        centre=boxes[:, :2],
-        half_extent=0.5 * boxes[:, 3:5],
-        yaw=yaw,
-        velocity=jnp.asarray(speed, jnp.float32)[:, None] * jnp.stack([jnp.cos(yaw), jnp.sin(yaw)], -1),
-        position_cov=pos_std[:, None, None] ** 2 * jnp.eye(2),
-        extent_std=jnp.stack([ext_std, ext_std], -1),
-        existence=jnp.ones(v),
-        entropy=jnp.zeros(v),
-        mutual_info=jnp.zeros(v),
-        valid=jnp.asarray(valid, bool),
-    )
-    return pack_nearest(belief, capacity, nearest_to)
-
-
-def problem_from_scenario(
-    scenario: Scenario, cfg: PlannerConfig, capacity: int | None = None,
-    position_std: jnp.ndarray | float = 0.3, extent_std: jnp.ndarray | float = 0.1,
-) -> Problem:
-    """The problem of one (unbatched) scenario: ego belief with ``cfg.initial_cov``,
-    goal radius ``cfg.goal_radius``, the traffic as obstacle beliefs (``belief_from_boxes``,
-    ``capacity`` slots, by default one per vehicle slot; fewer slots are cheaper to plan
-    with, and keep the vehicles nearest to the ego). Roadside clutter lies off the road, which
-    the road bounds already exclude."""
-    v = scenario.vehicles
-    capacity = v.valid.shape[0] if capacity is None else capacity
+def problem_with_beliefs(scenario: Scenario, cfg: PlannerConfig, obstacles: ObstacleBelief) -> Problem:
+    """The problem of one (unbatched) scene with the given obstacle beliefs: the true ego
+    state with the planner's localisation covariance ``cfg.initial_cov``, the goal with
+    ``cfg.goal_radius``, and the road (each cycle of the closed loop)."""
     return Problem(
         ego_state=scenario.ego_state,
         ego_cov=jnp.asarray(cfg.initial_cov, jnp.float32),
@@ -86,10 +33,23 @@ def problem_from_scenario(
         goal=scenario.goal[:2],
         goal_radius=jnp.asarray(cfg.goal_radius, jnp.float32),
         road=scenario.road,
-        obstacles=belief_from_boxes(
-            v.boxes, v.speed, v.valid, capacity, position_std, extent_std, nearest_to=scenario.ego_state[:2]
-        ),
+        obstacles=obstacles,
     )
+
+
+def problem_from_scenario(
+    scenario: Scenario, cfg: PlannerConfig, capacity: int | None = None,
+    position_std: jnp.ndarray | float = 0.3, extent_std: jnp.ndarray | float = 0.1,
+) -> Problem:
+    """``problem_with_beliefs`` with the traffic as the beliefs (``belief_from_boxes``,
+    ``capacity`` slots, by default one per vehicle slot; fewer slots are cheaper to plan
+    with, and keep the vehicles nearest to the ego). Roadside clutter lies off the road,
+    which the road bounds already exclude."""
+    v = scenario.vehicles
+    capacity = v.valid.shape[0] if capacity is None else capacity
+    beliefs = belief_from_boxes(v.boxes, v.speed, v.valid, capacity, position_std, extent_std,
+                                nearest_to=scenario.ego_state[:2])
+    return problem_with_beliefs(scenario, cfg, beliefs)
 
 
 def _check_finite(name: str, value: np.ndarray, mask: np.ndarray | None = None) -> None:

@@ -148,7 +148,7 @@ def grow_tree(
     obstacle_cov = risk_lib.obstacle_covariance(obs, cfg)
     root, root_cov = problem.ego_state, problem.ego_cov
     root_risk, root_collision = risk_lib.pose_checks(root[:3], root_cov, 0.0, half, obs, obstacle_cov, keep)
-    start_ok = (risk_lib.in_road(root[:3], half, problem.road) & ~root_collision
+    start_ok = (problem.road.contains(root[:3], half) & ~root_collision
                 & risk_lib.chance_ok(root_risk, 0.0, cfg))
     start_at_goal = jnp.sum((root[:2] - problem.goal) ** 2) <= problem.goal_radius**2
     tree = tree_lib.init(root, root_cov, root_risk, start_at_goal, cfg.max_nodes)

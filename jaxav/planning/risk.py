@@ -43,8 +43,7 @@ from jax.scipy.special import erf
 
 from jaxav.geometry import rotation_2d
 from jaxav.planning.config import PlannerConfig
-from jaxav.planning.types import ObstacleBelief
-from jaxav.sim.scenario import Road
+from jaxav.datatypes import ObstacleBelief
 
 _MIN_VARIANCE = 1e-12  # m^2, keeps the erf argument finite without any uncertainty
 
@@ -139,12 +138,3 @@ def prediction_variance(time: jax.Array, accel_var: float, horizon: float = jnp.
     t = jnp.minimum(jnp.asarray(time), horizon)
     return 0.25 * accel_var * t**4
 
-
-def in_road(pose: jax.Array, ego_half: jax.Array, road: Road) -> jax.Array:
-    """``[]`` bool: the ego box at ``pose [3]`` lies within the road's half-planes
-    ``0 <= y <= width`` and ``x_min <= x <= x_max`` (all four corners)."""
-    c, s = jnp.abs(jnp.cos(pose[2])), jnp.abs(jnp.sin(pose[2]))
-    reach_x = ego_half[0] * c + ego_half[1] * s
-    reach_y = ego_half[0] * s + ego_half[1] * c
-    return ((pose[1] - reach_y >= 0.0) & (pose[1] + reach_y <= road.width)
-            & (pose[0] - reach_x >= road.x_min) & (pose[0] + reach_x <= road.x_max))

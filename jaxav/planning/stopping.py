@@ -13,7 +13,7 @@ heading. It is used twice, with one control law:
    ``REST_WAIT`` s later against the braking followers, is checked like a node (road, exact collision, chance constraint with the
    node's own covariance and the obstacles predicted to that time). A node whose stop
    fails is infeasible: the tree holds only states from which the car can stop.
-2. **The closed loop's fallback** (``jaxav.evaluation.closed_loop.track``): a cycle
+2. **The closed loop's fallback** (``jaxav.closed_loop.rollout.track``): a cycle
    without a path executes the same law at every step, braking harder than the check
    assumed (``ClosedLoopConfig.stop_decel``, the vehicle's full 6 m/s^2 against the
    planner's 4): the margin for what the check does not see (perception that changed
@@ -39,12 +39,12 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from jaxav.datatypes import ObstacleBelief, Road
 from jaxav.geometry import wrap_angle
 from jaxav.planning import risk as risk_lib
 from jaxav.planning.config import PlannerConfig
-from jaxav.planning.types import ObstacleBelief, Problem
+from jaxav.planning.types import Problem
 from jaxav.sim.dynamics import clip_control
-from jaxav.sim.scenario import Road
 
 REST_WAIT = 2.0  # s after coming to rest at which the rest pose is checked against the followers
 MIN_PREVIEW = 5.0  # m, shortest look-ahead of the lane-centre heading
@@ -128,7 +128,7 @@ def stop_checks(
         # checked against them once, at the end of the stop).
         t = time + jnp.where(behind, braking_time(dt, speed, cfg.follower_decel), jnp.minimum(dt, elapsed[-2]))
         r, collision = risk_lib.checks_with_prediction(pose, cov, t, ego_half, obs, obstacle_cov, keep, cfg)
-        return r, ~collision & risk_lib.in_road(pose, ego_half, problem.road)
+        return r, ~collision & problem.road.contains(pose, ego_half)
 
     r, ok = jax.vmap(one)(poses, elapsed)
     return r, jnp.all(ok)

@@ -1,5 +1,6 @@
-"""Planner inputs and outputs as fixed-shape pytrees: obstacle beliefs, the planning
-problem, the returned path and the plan result. The tree is in ``tree.py``."""
+"""Planner inputs and outputs as fixed-shape pytrees: the planning problem, the returned
+path and the plan result. The tree is in ``tree.py``; the obstacle beliefs and the road
+the problem holds are shared types (``jaxav.datatypes``)."""
 
 from __future__ import annotations
 
@@ -9,41 +10,8 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from jaxav.datatypes import ObstacleBelief, Road
 from jaxav.planning.tree import Tree
-from jaxav.sim.scenario import Road
-
-
-@struct.dataclass
-class ObstacleBelief:
-    """What perception believes about up to ``K`` obstacles (world frame, time 0).
-
-    ``position_cov`` is the covariance of the centre (Eq. 12-13: ``R diag(sigma_lon^2,
-    sigma_lat^2) R^T``). ``extent_std`` holds the extent and orientation terms of Eq. 14,
-    ``(Delta_a, Delta_b)``: the standard deviation of the box boundary along the box's
-    own longitudinal and lateral axes from the size and heading variances. The planner
-    uses ``S_j = position_cov + R diag(extent_std^2) R^T`` (``risk.obstacle_covariance``),
-    which is ``jaxav.perception.uncertainty.spatial_uncertainty(...).cov``; a belief with
-    that covariance as ``position_cov`` and zero ``extent_std`` is equivalent.
-    """
-
-    centre: jax.Array  # [K, 2] m, mean box centre
-    half_extent: jax.Array  # [K, 2] m, nominal (l/2, w/2)
-    yaw: jax.Array  # [K] rad
-    velocity: jax.Array  # [K, 2] m/s, predicted (constant over the plan)
-    position_cov: jax.Array  # [K, 2, 2] m^2
-    extent_std: jax.Array  # [K, 2] m, (longitudinal, lateral) in the box frame
-    existence: jax.Array  # [K] existence (class) score in [0, 1]
-    entropy: jax.Array  # [K] nats, predictive entropy (Eq. 8)
-    mutual_info: jax.Array  # [K] nats, mutual information (Eq. 9)
-    valid: jax.Array  # [K] bool
-
-    def boxes(self, time: jax.Array | float = 0.0) -> jax.Array:
-        """Nominal BEV boxes ``[K, 7]`` moved with their velocity to ``time`` (z = 0, h = 1)."""
-        centre = self.centre + self.velocity * time
-        k = self.yaw.shape[-1]
-        zeros, ones = jnp.zeros((k,)), jnp.ones((k,))
-        return jnp.stack([centre[:, 0], centre[:, 1], zeros, 2 * self.half_extent[:, 0],
-                          2 * self.half_extent[:, 1], ones, self.yaw], -1)
 
 
 @struct.dataclass

@@ -5,7 +5,7 @@ Motion functions keep their module namespace (``dynamics.step``, ``traffic.step`
 
 from jaxav.sim import dynamics, lidar, scenario, traffic
 from jaxav.sim.dynamics import VehicleParams
-from jaxav.sim.scenario import Clutter, Road, Scenario, ScenarioConfig, sample
+from jaxav.sim.scenario import Clutter, Scenario, ScenarioConfig, sample
 from jaxav.sim.traffic import TrafficConfig, Vehicles
 
 __all__ = [

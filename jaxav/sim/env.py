@@ -12,7 +12,7 @@ with a vehicle (``geometry.bev_boxes_overlap``), the clearance to the nearest ve
 of the goal. An episode is done at the first collision, at arrival, or after
 ``max_steps``; stepping a done state returns it unchanged, so a batch of episodes runs
 in lock-step. Who computes the control (the planner in the loop,
-``jaxav.evaluation.closed_loop``, or a learner through ``jaxav.sim.brax_env``) is not
+``jaxav.closed_loop.rollout``, or a learner through ``jaxav.closed_loop.brax_env``) is not
 this module's business. Both functions are written for one episode; vmap them.
 """
 
@@ -26,8 +26,7 @@ from flax import struct
 
 from jaxav import geometry
 from jaxav.config import check_fields
-from jaxav.planning.config import Matrix3
-from jaxav.planning.risk import in_road
+from jaxav.datatypes import Matrix3
 from jaxav.sim import dynamics, traffic
 from jaxav.sim.scenario import Scenario, ScenarioConfig, sample
 
@@ -94,7 +93,7 @@ def _judge(state: EnvState, cfg: EnvConfig) -> EnvState:
     gap = clearance(sc)
     collided = state.collided | (gap <= 0.0)
     reached = state.reached | (~collided & (goal_distance(sc) <= cfg.goal_radius))
-    off_road = state.off_road | ~in_road(sc.ego_state[:3], 0.5 * sc.ego_size[:2], sc.road)
+    off_road = state.off_road | ~sc.road.contains(sc.ego_state[:3], 0.5 * sc.ego_size[:2])
     done = collided | reached | (state.step >= cfg.max_steps)
     return state.replace(collided=collided, reached=reached, off_road=off_road, done=done, clearance=gap)
 

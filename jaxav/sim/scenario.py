@@ -28,6 +28,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from jaxav.config import check_fields
+from jaxav.datatypes import Road
 from jaxav.sim.dynamics import VehicleParams
 from jaxav.sim.traffic import TrafficConfig, Vehicles, equilibrium_speeds, initial_speeds
 
@@ -90,23 +91,6 @@ class Clutter:
     boxes: jax.Array  # [O, 7] world frame
     kind: jax.Array  # [O] int32, CLUTTER_* constants
     valid: jax.Array  # [O] bool
-
-
-@struct.dataclass
-class Road:
-    """A straight road along +x; lane boundaries as half-planes ``y >= 0``, ``y <= width``."""
-
-    lane_width: jax.Array  # [] m
-    num_lanes: jax.Array  # [] int32
-    x_min: jax.Array  # [] m
-    x_max: jax.Array  # [] m
-
-    @property
-    def width(self) -> jax.Array:
-        return self.lane_width * self.num_lanes
-
-    def lane_center(self, lane: jax.Array) -> jax.Array:
-        return (lane + 0.5) * self.lane_width
 
 
 @struct.dataclass

@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from jaxav.data import generate, kitti
 from jaxav.perception import metrics as M
 from jaxav.sim.lidar import VehicleLabels
 
@@ -61,23 +60,6 @@ def _shift_along_heading(box: np.ndarray, distance: float) -> np.ndarray:
 # ----------------------------------------------------------------------------- difficulty
 
 
-def test_kitti_difficulty_follows_the_devkit_thresholds():
-    # (2D height, occlusion level, truncation) -> level
-    cases = [
-        ((50.0, 0, 0.10), EASY),
-        ((40.0, 0, 0.00), MODERATE),  # exactly the easy height is not above it
-        ((30.0, 0, 0.00), MODERATE),
-        ((50.0, 1, 0.00), MODERATE),
-        ((50.0, 0, 0.20), MODERATE),
-        ((50.0, 2, 0.40), HARD),
-        ((25.0, 0, 0.00), IGNORED),
-        ((50.0, 3, 0.00), IGNORED),  # unknown occlusion
-        ((50.0, 0, 0.60), IGNORED),
-    ]
-    (height, occ, trunc), expected = zip(*[c[0] for c in cases]), [c[1] for c in cases]
-    np.testing.assert_array_equal(M.kitti_difficulty(np.array(height), np.array(occ), np.array(trunc)), expected)
-
-
 def test_lidar_difficulty_uses_distance_occlusion_and_points():
     # (distance, occlusion level, points) -> level under the default rules
     cases = [
@@ -110,43 +92,6 @@ def test_ground_truth_from_simulated_labels():
     np.testing.assert_array_equal(gt.difficulty, [EASY, MODERATE, HARD, IGNORED])
     np.testing.assert_array_equal(gt.valid, labels.valid)
     np.testing.assert_array_equal(gt.occlusion, labels.occlusion)
-
-
-def test_ground_truth_from_kitti_frame():
-    car = np.array([10.0, 0.0, -0.8, 4.0, 1.8, 1.5, 0.0])
-    van = np.array([20.0, 5.0, -0.6, 5.0, 2.0, 2.0, 0.0])
-    ped = np.array([8.0, -3.0, -0.9, 0.8, 0.6, 1.7, 0.0])
-    rng = np.random.default_rng(0)
-    in_car = car[:3] + rng.uniform(-0.4, 0.4, (60, 3)) * [4.0, 1.8, 1.5]
-    in_van = van[:3] + rng.uniform(-0.4, 0.4, (10, 3)) * [5.0, 2.0, 2.0]
-    points = np.concatenate([np.concatenate([in_car, in_van]), np.zeros((70, 1))], 1)
-    frame = kitti.KittiFrame(
-        points=points,
-        boxes=np.stack([car, van, ped, np.full(7, np.nan)]),
-        names=["Car", "Van", "Pedestrian", "DontCare"],
-        truncation=[0.0, 0.0, 0.0, -1.0],
-        occlusion=[0, 0, 0, -1],
-        alpha=np.zeros(4),
-        bbox2d=[[0, 100, 50, 150], [0, 100, 50, 130], [0, 0, 10, 100], [0, 0, 5, 5]],  # heights 50, 30, 100, 5
-        score=np.full(4, np.nan),
-        calib=generate.KITTI_CALIB,
-    )
-    by_image = M.ground_truth_from_kitti(frame, "kitti", capacity=CAPACITY)
-    np.testing.assert_array_equal(by_image.valid, np.arange(CAPACITY) < 2)
-    np.testing.assert_array_equal(by_image.difficulty[:2], [EASY, IGNORED])  # the Van is ignored
-    np.testing.assert_allclose(by_image.boxes[:2], [car, van])
-    by_lidar = M.ground_truth_from_kitti(frame, "lidar", capacity=CAPACITY)
-    assert by_lidar.difficulty[0] == EASY  # 10 m, 60 points
-    assert by_lidar.boxes.shape == (CAPACITY, 7)
-    fewer = M.LidarDifficulty(min_points=(70, 20, 5))
-    assert M.ground_truth_from_kitti(frame, "lidar", capacity=CAPACITY, rules=fewer).difficulty[0] == MODERATE
-    with pytest.raises(ValueError, match="capacity"):
-        M.ground_truth_from_kitti(frame, capacity=1)
-    with pytest.raises(ValueError, match="rule"):
-        M.ground_truth_from_kitti(frame, "camera", capacity=CAPACITY)
-
-
-# ----------------------------------------------------------------------------- matching
 
 
 def test_greedy_match_respects_threshold_and_score_order():

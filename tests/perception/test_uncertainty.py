@@ -55,7 +55,8 @@ def test_heading_mean_and_variance_across_the_wrap():
 
 def test_total_variance_is_sample_variance_plus_mean_aleatoric_variance():
     boxes, log_var = _passes(2)
-    total = np.asarray(U.total_variance(jnp.asarray(boxes), jnp.asarray(log_var)))
+    probs = U.binary_probs(jnp.full(boxes.shape[:2], 0.7))
+    total = np.asarray(U.summarize(jnp.asarray(boxes), jnp.asarray(log_var), probs).total)  # Eq. 12
     np.testing.assert_allclose(total, _epistemic_oracle(boxes) + np.exp(log_var.astype(np.float64)).mean(0), rtol=1e-4)
 
 

@@ -3,9 +3,9 @@
 import jax.numpy as jnp
 import pytest
 
-from jaxav.planning import PlannerConfig, belief_from_boxes
+from jaxav.datatypes import Road, belief_from_boxes
+from jaxav.planning import PlannerConfig
 from jaxav.planning.types import Problem
-from jaxav.sim.scenario import Road
 
 LANE = 3.6
 

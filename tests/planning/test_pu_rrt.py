@@ -49,7 +49,7 @@ def assert_path_is_safe(problem, result, cfg, chance=True):
     states, covs, times = path.states[:n], path.covs[:n], path.time[:n]
     r, hit = jax.vmap(lambda s, c, t: risk.checks_with_prediction(s[:3], c, t, problem.ego_half_extent,
                                                                   problem.obstacles, s_j, keep, cfg))(states, covs, times)
-    road_ok = jax.vmap(lambda s: risk.in_road(s[:3], problem.ego_half_extent, problem.road))(states)
+    road_ok = jax.vmap(lambda s: problem.road.contains(s[:3], problem.ego_half_extent))(states)
     assert bool(road_ok.all()) and not bool(hit.any())
     ego = jnp.concatenate([states[:, :2], jnp.zeros((n, 1)), jnp.tile(2 * problem.ego_half_extent, (n, 1)),
                            jnp.ones((n, 1)), states[:, 2:3]], 1)

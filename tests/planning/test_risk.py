@@ -9,8 +9,7 @@ from scipy.special import erf
 
 from jaxav.geometry import bev_boxes_overlap, box_corners_bev
 from jaxav.planning import PlannerConfig, risk
-from jaxav.planning.types import ObstacleBelief
-from jaxav.sim.scenario import Road
+from jaxav.datatypes import ObstacleBelief, Road
 
 CFG = PlannerConfig()
 EGO_HALF = np.array([2.25, 0.9])
@@ -141,12 +140,12 @@ def test_collision_matches_separating_axis_test_for_rotated_boxes():
     assert 50 < int(want.sum()) < 350
 
 
-def test_in_road_checks_every_corner():
+def test_road_contains_checks_every_corner():
     road = Road(lane_width=jnp.asarray(3.6), num_lanes=jnp.asarray(4), x_min=jnp.asarray(-30.0),
                 x_max=jnp.asarray(90.0))
     rng = np.random.default_rng(5)
     poses = np.c_[rng.uniform(-35, 95, 500), rng.uniform(-1, 15.4, 500), rng.uniform(-np.pi, np.pi, 500)]
-    got = jax.vmap(lambda p: risk.in_road(p, jnp.asarray(EGO_HALF), road))(jnp.asarray(poses, jnp.float32))
+    got = jax.vmap(lambda p: road.contains(p, jnp.asarray(EGO_HALF)))(jnp.asarray(poses, jnp.float32))
     boxes = np.c_[poses[:, :2], np.zeros(500), np.tile([4.5, 1.8, 1.0], (500, 1)), poses[:, 2]]
     corners = np.asarray(box_corners_bev(jnp.asarray(boxes, jnp.float32)))
     x, y = corners[..., 0], corners[..., 1]

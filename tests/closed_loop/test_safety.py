@@ -12,9 +12,9 @@ import jax
 import numpy as np
 
 from jaxav.config import load_config
-from jaxav.evaluation import closed_loop as cl
-from jaxav.evaluation import metrics as M
-from jaxav.evaluation.perception import PerceptionConfig, make_perceive
+from jaxav.closed_loop import rollout as cl
+from jaxav.closed_loop import outcomes as M
+from jaxav.closed_loop.perceive import PerceptionConfig, make_perceive
 from jaxav.perception import surrogate as S
 from jaxav.sim import env
 from jaxav.sim.scenario import sample

@@ -15,12 +15,12 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from jaxav.evaluation.closed_loop import Episodes  # noqa: E402
+from jaxav.closed_loop.rollout import Episodes  # noqa: E402
 from jaxav.planning import risk as risk_lib  # noqa: E402
 from jaxav.planning.config import PlannerConfig  # noqa: E402
-from jaxav.planning.plot import uncertainty_ellipse  # noqa: E402
+from jaxav.planning.figures import uncertainty_ellipse  # noqa: E402
 from jaxav.sim.scenario import Scenario  # noqa: E402
-from jaxav.viz import draw_boxes, plot_scenario, save_figure  # noqa: E402
+from jaxav.sim.figures import draw_boxes, plot_scenario, save_figure  # noqa: E402
 
 COLOURS = ("tab:red", "tab:orange", "tab:cyan", "tab:olive", "tab:pink")
 

@@ -19,8 +19,8 @@ SCRIPT = textwrap.dedent("""
     import jax
     import numpy as np
 
-    from jaxav.evaluation.closed_loop import ClosedLoopConfig, make_rollout
-    from jaxav.evaluation.perception import PerceptionConfig, make_perceive
+    from jaxav.closed_loop.rollout import ClosedLoopConfig, make_rollout
+    from jaxav.closed_loop.perceive import PerceptionConfig, make_perceive
     from jaxav.planning.config import PlannerConfig
     from jaxav.sim.env import EnvConfig
     from jaxav.sim.scenario import sample

@@ -8,9 +8,9 @@ import numpy as np
 from PIL import Image
 
 from jaxav.config import load_config
-from jaxav.evaluation import closed_loop as cl
-from jaxav.evaluation import replay as R
-from jaxav.evaluation.perception import PerceptionConfig, make_perceive
+from jaxav.closed_loop import rollout as cl
+from jaxav.closed_loop import replay as R
+from jaxav.closed_loop.perceive import PerceptionConfig, make_perceive
 from jaxav.sim import env
 from jaxav.sim.scenario import ScenarioConfig, sample
 

@@ -37,13 +37,12 @@ from flax import nnx
 
 from jaxav.config import check_fields
 from jaxav.data.dataset import DataConfig
+from jaxav.datatypes import ObstacleBelief, belief_from_boxes, pack_nearest
 from jaxav.geometry import rotation_2d, world_boxes_to_frame
 from jaxav.perception import surrogate as surrogate_lib
 from jaxav.perception.metrics import FrameDetections
 from jaxav.perception.model import PointRCNN, detect
 from jaxav.perception.uncertainty import spatial_uncertainty
-from jaxav.planning.problem import belief_from_boxes, pack_nearest
-from jaxav.planning.types import ObstacleBelief
 from jaxav.sim import lidar
 from jaxav.sim.scenario import Scenario
 from jaxav.sim.traffic import Vehicles

@@ -1,6 +1,6 @@
 """The evaluation hook of training: ``metrics.evaluate`` of the detector on (the first
 frames of) the val split, through the one evaluation code path,
-``jaxav.perception.evaluation.match_source`` (ground truth cropped to the point range,
+``jaxav.perception.scoring.match_source`` (ground truth cropped to the point range,
 LiDAR-only difficulty levels). ``python -m eval detector`` is the full detection
 evaluation."""
 
@@ -10,7 +10,7 @@ import jax
 
 from jaxav.data import dataset
 from jaxav.perception import metrics
-from jaxav.perception.evaluation import FirstFrames, match_source
+from jaxav.perception.scoring import FirstFrames, match_source
 from jaxav.perception.model import PointRCNN
 
 __all__ = ["FirstFrames", "evaluate"]

@@ -1,6 +1,6 @@
 """One closed-loop episode again, cycle by cycle, and its animation.
 
-``replay(cfg, perceive, key, scenario)`` runs the episode (``closed_loop.make_episode``,
+``replay(cfg, perceive, key, scenario)`` runs the episode (``rollout.make_episode``,
 the same keys, so the same episode as in a sweep) and recovers what ``Episodes`` does
 not keep: the true vehicles at every step (the traffic is a pure function of the
 executed ego states, ``traffic.step``) and each cycle's tree and chosen path (the
@@ -19,7 +19,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxav.evaluation import closed_loop
+from jaxav.closed_loop import rollout
+from jaxav.planning.problem import problem_with_beliefs
 from jaxav.planning.pu_rrt import make_replanner
 from jaxav.planning.types import Path
 from jaxav.sim import env, traffic
@@ -30,7 +31,7 @@ from jaxav.sim.scenario import Scenario
 class Replay:
     """One episode (NumPy): ``S`` steps, ``C`` cycles, ``N`` tree nodes."""
 
-    episode: closed_loop.Episodes  # unbatched
+    episode: rollout.Episodes  # unbatched
     vehicles: np.ndarray  # [S + 1, V, 7] true boxes at every step, the start first
     valid: np.ndarray  # [V] bool
     paths: Path  # [C] the path each cycle tracked
@@ -40,10 +41,10 @@ class Replay:
     iterations: np.ndarray  # [C] tree samples of each recomputed cycle (as episode.iterations)
 
 
-def replay(cfg: closed_loop.ClosedLoopConfig, perceive: closed_loop.Perceive, key: jax.Array,
+def replay(cfg: rollout.ClosedLoopConfig, perceive: rollout.Perceive, key: jax.Array,
            scenario: Scenario) -> Replay:
     """Episode ``key`` from ``scenario`` (unbatched) with its traffic and its cycles' trees."""
-    episode = jax.jit(closed_loop.make_episode(cfg, perceive))(key, scenario)
+    episode = jax.jit(rollout.make_episode(cfg, perceive))(key, scenario)
     steps = cfg.replan_every
     ego = episode.ego
 
@@ -56,7 +57,7 @@ def replay(cfg: closed_loop.ClosedLoopConfig, perceive: closed_loop.Perceive, ke
     vehicles = jnp.concatenate([scenario.vehicles.boxes[None], boxes])
     replan = jax.jit(make_replanner(cfg.planner))
     previous, paths, trees, iterations = Path.empty(cfg.planner.max_path_len), [], [], []
-    for c, k_plan in enumerate(closed_loop.plan_keys(key, cfg)):
+    for c, k_plan in enumerate(rollout.plan_keys(key, cfg)):
         if int(episode.status[c]) < 0:  # the episode was over
             break
         state = env.EnvState(scenario=scenario.replace(ego_state=ego[c * steps]), key=key, step=jnp.asarray(0),
@@ -64,7 +65,7 @@ def replay(cfg: closed_loop.ClosedLoopConfig, perceive: closed_loop.Perceive, ke
                              done=jnp.asarray(False), clearance=jnp.asarray(jnp.inf),
                              distance_travelled=jnp.asarray(0.0))
         belief = jax.tree.map(lambda x: x[c], episode.beliefs)
-        result = replan(k_plan, closed_loop.problem_of(state, belief, cfg), previous)
+        result = replan(k_plan, problem_with_beliefs(state.scenario, cfg.planner, belief), previous)
         previous = result.path
         paths.append(result.path)
         trees.append(result.tree)
@@ -76,7 +77,7 @@ def replay(cfg: closed_loop.ClosedLoopConfig, perceive: closed_loop.Perceive, ke
                   tree_parent=tree.parent, tree_nodes=tree.num_nodes, iterations=np.asarray(iterations))
 
 
-def save_animation(path: str | pathlib.Path, run: Replay, scenario: Scenario, cfg: closed_loop.ClosedLoopConfig,
+def save_animation(path: str | pathlib.Path, run: Replay, scenario: Scenario, cfg: rollout.ClosedLoopConfig,
                    title: str = "", every: int = 2, n_std: float = 2.0) -> pathlib.Path:
     """An animated GIF of ``run``, one frame every ``every`` steps (matplotlib's Pillow
     writer): the road and clutter, the true boxes (blue; the vehicle hit red), the
@@ -89,14 +90,14 @@ def save_animation(path: str | pathlib.Path, run: Replay, scenario: Scenario, cf
     from matplotlib.animation import FuncAnimation, PillowWriter
 
     from jaxav.planning import risk as risk_lib
-    from jaxav.planning.plot import uncertainty_ellipse
-    from jaxav.viz import draw_boxes, plot_scenario
+    from jaxav.planning.figures import uncertainty_ellipse
+    from jaxav.sim.figures import draw_boxes, plot_scenario
 
     ep, dt = run.episode, cfg.env.dt
     steps_taken = int(ep.steps)
     fig, (ax, ax_risk) = plt.subplots(2, 1, figsize=(12, 6), gridspec_kw={"height_ratios": [3, 1]})
     outcome = "collision" if bool(ep.collided) else ("goal" if bool(ep.reached) else "timeout")
-    fault = closed_loop.FAULTS[int(ep.fault)] if bool(ep.collided) else ""
+    fault = rollout.FAULTS[int(ep.fault)] if bool(ep.collided) else ""
 
     def frame(step):
         ax.clear()

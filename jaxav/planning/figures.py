@@ -5,7 +5,6 @@ position-uncertainty ellipses (matplotlib, Agg backend; import this module only 
 
 from __future__ import annotations
 
-import pathlib
 
 import matplotlib
 
@@ -18,7 +17,7 @@ from matplotlib.patches import Ellipse  # noqa: E402
 from jaxav.planning import risk as risk_lib  # noqa: E402
 from jaxav.planning.config import PlannerConfig  # noqa: E402
 from jaxav.planning.types import PlanResult, Problem  # noqa: E402
-from jaxav.viz import draw_boxes, save_figure  # noqa: E402
+from jaxav.sim.figures import draw_boxes  # noqa: E402
 
 _STATUS = {PlanResult.REACHED: "reached", PlanResult.FALLBACK: "fallback",
            PlanResult.START_INFEASIBLE: "start infeasible", PlanResult.INVALID_INPUT: "invalid input"}
@@ -109,10 +108,3 @@ def plot_plan(ax, problem: Problem, result: PlanResult, cfg: PlannerConfig, elli
                           f"max risk {float(np.max(np.asarray(path.risk)[valid], initial=0.0)):.4f}", fontsize=9)
     ax.legend(loc="upper left", fontsize=7, ncol=3)
 
-
-def save_plan_figure(path: str | pathlib.Path, problem: Problem, result: PlanResult, cfg: PlannerConfig,
-                     **kwargs) -> pathlib.Path:
-    """``plot_plan`` on a new figure, written as a PNG to ``path``."""
-    fig, ax = plt.subplots(figsize=(12, 4))
-    plot_plan(ax, problem, result, cfg, **kwargs)
-    return save_figure(fig, path)

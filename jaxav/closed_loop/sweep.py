@@ -2,20 +2,20 @@
 
 ``EvalConfig`` (``configs/eval/*.py``) names the planners, the scenario sets (the
 paper's t1-t4: traffic of increasing density, nearer blocking vehicles, more
-occlusion), the number of episodes and the perception. ``run(cfg, model_dir, out)``
+occlusion), the number of episodes and the perception. ``run_sweep(cfg, model_dir, out)``
 samples every set once (``fold_in(seed, set index)``), runs every planner on the same
-scenarios with the same episode keys (``closed_loop.make_rollout``, in chunks, with a
+scenarios with the same episode keys (``rollout.make_rollout``, in chunks, with a
 progress bar), and optionally PU-RRT at several ``p_safe`` on one set. It returns the
-metrics ``results[set][planner] = metrics.summarize(...)``, with several sets also
+metrics ``results[set][planner] = outcomes.summarize(...)``, with several sets also
 ``results["all"][planner]`` over the episodes of every set (``POOLED``), and writes
 ``table.md`` (Table I layout, and the beyond-paper columns with their 95% intervals),
-``results.json``, ``results.csv`` and the figures (``jaxav.evaluation.plots``). Each
+``results.json``, ``results.csv`` and the figures (``jaxav.closed_loop.figures``). Each
 summary also holds ``cycle_time_s``: the wall-clock time of the run per planned cycle
 (perception, planning and execution; the first chunk of each planner includes its
 compilation).
 
 Every chunk of episodes is saved under ``out/chunks`` as it finishes
-(``closed_loop.save_episodes``, atomically), named by its set, run, start and a digest
+(``rollout.save_episodes``, atomically), named by its set, run, start and a digest
 of everything its episodes depend on (``chunk_path``: the loop and planner, the
 chunk's episode keys and scenarios, the ``jaxav`` sources but the post-processing
 modules, and the model files the perception reads). A run that is stopped and started
@@ -40,15 +40,15 @@ from tqdm import tqdm
 
 from jaxav import checkpoint
 from jaxav.config import ConfigError, check_fields
-from jaxav.evaluation import closed_loop, metrics
-from jaxav.evaluation.perception import make_perceive
+from jaxav.closed_loop import outcomes, rollout
+from jaxav.closed_loop.perceive import make_perceive
 from jaxav.perception import surrogate as surrogate_lib
 from jaxav.planning.config import PlannerConfig
 from jaxav.sim.scenario import Scenario, ScenarioConfig, sample
 
 POOLED = "all"  # the results "set" of each planner over the episodes of every set
-POST_PROCESSING = ("evaluation/sweep.py", "evaluation/metrics.py", "evaluation/plots.py", "evaluation/replay.py",
-                   "viz.py")
+POST_PROCESSING = ("closed_loop/sweep.py", "closed_loop/outcomes.py", "closed_loop/figures.py", "closed_loop/replay.py",
+                   "sim/figures.py", "perception/figures.py", "planning/figures.py")
 # jaxav modules that only orchestrate runs or read finished episodes: outside a chunk's digest
 
 
@@ -64,7 +64,7 @@ class ScenarioSet:
 class EvalConfig:
     """A closed-loop evaluation (hashable; frozen)."""
 
-    loop: closed_loop.ClosedLoopConfig = closed_loop.ClosedLoopConfig()  # its planner is replaced by each of `planners`
+    loop: rollout.ClosedLoopConfig = rollout.ClosedLoopConfig()  # its planner is replaced by each of `planners`
     planners: tuple[PlannerConfig, ...] = (PlannerConfig(),)
     sets: tuple[ScenarioSet, ...] = (ScenarioSet("default", ScenarioConfig()),)
     episodes: int = 8  # per set and planner
@@ -140,7 +140,7 @@ def inputs_digest(cfg: EvalConfig, model_dir: str | pathlib.Path | None) -> str:
     return digest.hexdigest()
 
 
-def chunk_path(loop: closed_loop.ClosedLoopConfig, set_name: str, label: str, start: int, keys: jax.Array,
+def chunk_path(loop: rollout.ClosedLoopConfig, set_name: str, label: str, start: int, keys: jax.Array,
                scenarios: Scenario, inputs: str) -> pathlib.Path:
     """``chunks/<set>-<label>-<start>-<digest>.npz``: the file of the chunk of episodes
     ``start ...`` of run ``label`` on set ``set_name``, the digest over everything its
@@ -152,7 +152,7 @@ def chunk_path(loop: closed_loop.ClosedLoopConfig, set_name: str, label: str, st
     return pathlib.Path("chunks") / f"{set_name}-{label}-{start:06d}-{digest.hexdigest()[:16]}.npz"
 
 
-def _concatenate(episodes: list[closed_loop.Episodes]) -> closed_loop.Episodes:
+def _concatenate(episodes: list[rollout.Episodes]) -> rollout.Episodes:
     return jax.tree.map(lambda *xs: np.concatenate(xs), *episodes)
 
 
@@ -166,7 +166,7 @@ def _runs(cfg: EvalConfig) -> list[tuple[str, PlannerConfig, int]]:
     return runs
 
 
-def run(cfg: EvalConfig, model_dir: str | pathlib.Path | None, out: str | pathlib.Path,
+def run_sweep(cfg: EvalConfig, model_dir: str | pathlib.Path | None, out: str | pathlib.Path,
         progress: bool = True) -> dict:
     """Runs the evaluation (module docstring) and writes its outputs under ``out``."""
     out = pathlib.Path(out)
@@ -179,7 +179,7 @@ def run(cfg: EvalConfig, model_dir: str | pathlib.Path | None, out: str | pathli
     results: dict[str, dict[str, dict]] = {}
     figure_set = cfg.figure_set or cfg.sets[-1].name
     kept: dict[str, list] = {}  # planner -> (episodes, wall) of each set, for the pooled rows
-    drawn: dict[str, closed_loop.Episodes] = {}  # the first episode of figure_set, per planner
+    drawn: dict[str, rollout.Episodes] = {}  # the first episode of figure_set, per planner
     bar = tqdm(total=len(runs) * cfg.episodes, unit="episode", disable=not progress, desc="closed loop")
     rollouts: dict[PlannerConfig, object] = {}
     for label, planner, index in runs:
@@ -190,14 +190,14 @@ def run(cfg: EvalConfig, model_dir: str | pathlib.Path | None, out: str | pathli
             part = jax.tree.map(lambda x: x[c:c + cfg.chunk], sets[index])
             path = out / chunk_path(loop, name, label, c, *part, inputs)
             if path.is_file():
-                ep, extra = closed_loop.load_episodes(path)
+                ep, extra = rollout.load_episodes(path)
             else:
                 if planner not in rollouts:
-                    rollouts[planner] = closed_loop.make_rollout(loop, perceive)
+                    rollouts[planner] = rollout.make_rollout(loop, perceive)
                 start = time.perf_counter()
                 ep = jax.tree.map(np.asarray, rollouts[planner](*part))
                 extra = {"wall_s": time.perf_counter() - start}
-                closed_loop.save_episodes(path, ep, **extra)
+                rollout.save_episodes(path, ep, **extra)
             chunks.append(ep)
             wall += extra["wall_s"]
             bar.set_postfix_str(f"{name} {label}")
@@ -215,54 +215,54 @@ def run(cfg: EvalConfig, model_dir: str | pathlib.Path | None, out: str | pathli
             results.setdefault(POOLED, {})[planner.name] = _summary(ep, planner, wall, cfg)
     bar.close()
     write_outputs(cfg, results, out, paired_rows(cfg, kept))
-    from jaxav.evaluation import plots  # matplotlib only when drawing
+    from jaxav.closed_loop import figures  # matplotlib only when drawing
 
     index = [s.name for s in cfg.sets].index(figure_set)
     first = jax.tree.map(lambda x: x[0], sets[index][1])
-    plots.save_trajectories(out / "trajectories.png", first, drawn, cfg.loop.judge, title=f"set {figure_set}, episode 0")
-    plots.save_risk(out / "risk.png", drawn, cfg.loop.env.dt, cfg.planners[0].p_safe)
+    figures.save_trajectories(out / "trajectories.png", first, drawn, cfg.loop.judge, title=f"set {figure_set}, episode 0")
+    figures.save_risk(out / "risk.png", drawn, cfg.loop.env.dt, cfg.planners[0].p_safe)
     if cfg.p_safe_sweep:
         sweep_set = cfg.p_safe_set or cfg.sets[-1].name
-        plots.save_collision_vs_p_safe(out / "collision_vs_p_safe.png", results[sweep_set], cfg.planners[0].name)
+        figures.save_collision_vs_p_safe(out / "collision_vs_p_safe.png", results[sweep_set], cfg.planners[0].name)
     return results
 
 
-def _summary(ep: closed_loop.Episodes, planner: PlannerConfig, wall: float, cfg: EvalConfig) -> dict:
-    """``metrics.summarize`` of one run's episodes, and the wall time per planned cycle."""
-    summary = metrics.summarize(ep, planner.p_safe, cfg.loop.env.dt)
+def _summary(ep: rollout.Episodes, planner: PlannerConfig, wall: float, cfg: EvalConfig) -> dict:
+    """``outcomes.summarize`` of one run's episodes, and the wall time per planned cycle."""
+    summary = outcomes.summarize(ep, planner.p_safe, cfg.loop.env.dt)
     cycles = int(np.sum(ep.status >= 0))
     summary["cycle_time_s"] = {"value": wall / max(cycles, 1), "lo": np.nan, "hi": np.nan, "n": cycles}
     return summary
 
 
 def paired_rows(cfg: EvalConfig, kept: dict[str, list]) -> list[tuple[str, str, str, str, dict]]:
-    """``metrics.paired`` of the first planner against each other one on the same
+    """``outcomes.paired`` of the first planner against each other one on the same
     episodes, per set (and pooled): collisions, and arrivals (``succ_2``)."""
     first, rows = cfg.planners[0].name, []
     names = [s.name for s in cfg.sets] + ([POOLED] if len(cfg.sets) > 1 else [])
     for i, set_name in enumerate(names):
         def outcome(planner):
             runs = kept[planner][i:i + 1] if set_name != POOLED else kept[planner]
-            o = metrics.episode_outcomes(_concatenate([e for e, _ in runs]), 0.5, cfg.loop.env.dt)
+            o = outcomes.episode_outcomes(_concatenate([e for e, _ in runs]), 0.5, cfg.loop.env.dt)
             return {"collision": ~o["succ_1"], "arrival": o["succ_2"]}
         mine = outcome(first)
         for other in cfg.planners[1:]:
             theirs = outcome(other.name)
-            rows += [(set_name, k, first, other.name, metrics.paired(mine[k], theirs[k])) for k in mine]
+            rows += [(set_name, k, first, other.name, outcomes.paired(mine[k], theirs[k])) for k in mine]
     return rows
 
 
 def write_outputs(cfg: EvalConfig, results: dict, out: pathlib.Path, paired: list | None = None) -> None:
     """``table.md``, ``results.json`` and ``results.csv`` of ``results`` (and of the
     ``paired_rows`` comparisons)."""
-    table = "## Table I (paper layout)\n\n" + metrics.format_table(results) + "\n\n"
-    table += "## Beyond the paper (95% intervals)\n\n" + metrics.format_table(results, metrics.BEYOND_COLUMNS, True)
+    table = "## Table I (paper layout)\n\n" + outcomes.format_table(results) + "\n\n"
+    table += "## Beyond the paper (95% intervals)\n\n" + outcomes.format_table(results, outcomes.BEYOND_COLUMNS, True)
     table += "\n\n## Collisions and their circumstances (shares of the collided episodes)\n\n"
-    table += metrics.format_table(results, metrics.COLLISION_COLUMNS) + "\n"
+    table += outcomes.format_table(results, outcomes.COLLISION_COLUMNS) + "\n"
     table += "\n## Fault: unavoidable starts, collisions of the savable ones, the kinds of collision\n\n"
-    table += metrics.format_table(results, metrics.FAULT_COLUMNS, True) + "\n"
+    table += outcomes.format_table(results, outcomes.FAULT_COLUMNS, True) + "\n"
     if paired:
-        table += "\n## Paired comparison on the same episodes\n\n" + metrics.paired_table(paired) + "\n"
+        table += "\n## Paired comparison on the same episodes\n\n" + outcomes.paired_table(paired) + "\n"
     (out / "table.md").write_text(table)
     record = {"config": checkpoint.config_to_dict(cfg), "results": results,
               "paired": [dict(zip(("set", "outcome", "a", "b"), r[:4]), **r[4]) for r in paired or []]}

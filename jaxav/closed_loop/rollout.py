@@ -1,7 +1,7 @@
 """The closed loop (Alg. 2): perceive, replan, track, for whole episodes in parallel.
 
 One episode of ``ClosedLoopConfig.env.max_steps`` steps runs ``num_cycles`` planning
-cycles. Each cycle perceives the current ground truth (``jaxav.evaluation.perception``),
+cycles. Each cycle perceives the current ground truth (``jaxav.closed_loop.perceive``),
 builds the planning problem from the true ego state (localisation covariance
 ``planner.initial_cov``), replans with ``make_replanner`` (keeping the rest of the
 previous path when it is still better), then tracks the reference path for
@@ -43,16 +43,18 @@ from jax.sharding import Mesh, PartitionSpec
 
 from jaxav.config import check_fields
 from jaxav import geometry
+from jaxav.datatypes import ObstacleBelief, Road
 from jaxav.planning import risk as risk_lib
 from jaxav.planning.config import PlannerConfig
+from jaxav.planning.problem import problem_with_beliefs
 from jaxav.planning.pu_rrt import make_replanner
 from jaxav.planning.steer import tracking_errors
-from jaxav.planning.types import ObstacleBelief, Path, PlanResult, Problem
-from jaxav.evaluation.perception import PerceptionConfig
+from jaxav.planning.types import Path, PlanResult
+from jaxav.closed_loop.perceive import PerceptionConfig
 from jaxav.planning.stopping import stop_control
 from jaxav.sim import dynamics, env, escape
 from jaxav.sim.escape import EscapeConfig
-from jaxav.sim.scenario import Road, Scenario
+from jaxav.sim.scenario import Scenario
 
 Perceive = Callable[[jax.Array, Scenario], ObstacleBelief]
 
@@ -181,21 +183,6 @@ def track(ego: jax.Array, path: Path, stop_at_end: jax.Array, prev_errors: jax.A
     return jnp.where((path.length > 0) & (nearest < last), control, stop), errors
 
 
-def problem_of(state: env.EnvState, belief: ObstacleBelief, cfg: ClosedLoopConfig) -> Problem:
-    """The planning problem of the current state: the true ego state with the planner's
-    localisation covariance, the goal, the road and the beliefs."""
-    sc = state.scenario
-    return Problem(
-        ego_state=sc.ego_state,
-        ego_cov=jnp.asarray(cfg.planner.initial_cov, jnp.float32),
-        ego_half_extent=0.5 * sc.ego_size[:2],
-        goal=sc.goal[:2],
-        goal_radius=jnp.asarray(cfg.planner.goal_radius, jnp.float32),
-        road=sc.road,
-        obstacles=belief,
-    )
-
-
 def _nearest_vehicle(state: env.EnvState) -> tuple[jax.Array, jax.Array, jax.Array]:
     """Slot ``[]``, box ``[7]`` and pose in the ego frame ``[3]`` of the vehicle nearest
     the ego box (the one hit, after a collision)."""
@@ -308,7 +295,7 @@ def make_episode(cfg: ClosedLoopConfig, perceive: Perceive) -> Callable[[jax.Arr
 
         def active(state, previous):
             belief = perceive(k_perceive, state.scenario)
-            result = replan(k_plan, problem_of(state, belief, cfg), previous)
+            result = replan(k_plan, problem_with_beliefs(state.scenario, cfg.planner, belief), previous)
             # A path that misses the goal is driven at its planned speeds when every node of it
             # can stop safely (stop_check), else brought to rest at its end.
             stop_at_end = (result.status != PlanResult.REACHED) & (not cfg.planner.stop_check)

@@ -1,12 +1,12 @@
 """Closed-loop metrics: the paper's Table I, and the Monte Carlo collision rate.
 
-As the authors compute them (../shared/DESIGN.md), over the trials (episodes) of one
+As the authors compute them (docs/reference.md), over the trials (episodes) of one
 planner on one scenario set, with the waypoints being the executed ego states:
 
 - ``succ_1``: every waypoint collision-free against the ground truth;
 - ``succ_2``: ``succ_1`` and the ego ends within the goal radius;
 - ``succ_3``: ``succ_2`` and the largest waypoint risk, judged with the perception
-  uncertainty (``closed_loop.make_judge``), stays below ``1 - p_safe``;
+  uncertainty (``rollout.make_judge``), stays below ``1 - p_safe``;
 - ``risk_max`` / ``risk_avg``: the mean over trials of the largest / mean waypoint risk;
 - ``n_waypoints`` and ``length`` (m): means over the ``succ_2`` trials.
 
@@ -22,7 +22,7 @@ into the ego), ``hit_unperceived`` (the last cycle's beliefs did not hold it),
 that misses the goal / had no path because its start violated a constraint) and
 ``hit_first_cycle`` (within the first cycle).
 
-Fault (``closed_loop.fault_of``): each episode's start is tested by the escape oracle
+Fault (``rollout.fault_of``): each episode's start is tested by the escape oracle
 (``jaxav.sim.escape``); ``unavoidable_start`` is the share of starts no escape
 manoeuvre saves, ``savable_collision_rate`` the collision rate over the other
 episodes (the rate a planner answers for), ``ego_at_fault`` the share of those that
@@ -41,7 +41,7 @@ import math
 import numpy as np
 from scipy import stats
 
-from jaxav.evaluation.closed_loop import EGO_AT_FAULT, FAULTS, Episodes
+from jaxav.closed_loop.rollout import EGO_AT_FAULT, FAULTS, Episodes
 from jaxav.planning.types import PlanResult
 
 Z95 = 1.959963984540054  # two-sided 95% normal quantile

@@ -4,7 +4,10 @@ import jax
 import numpy as np
 
 from jaxav.planning import PlannerConfig, make_planner
-from jaxav.planning.plot import obstacle_ellipse_axes, save_plan_figure
+import matplotlib.pyplot as plt
+
+from jaxav.planning.figures import obstacle_ellipse_axes, plot_plan
+from jaxav.sim.figures import save_figure
 from tests.planning.conftest import LANE_CHANGE, make_problem
 
 
@@ -12,7 +15,9 @@ def test_plan_figure_is_written(tmp_path):
     cfg = PlannerConfig(max_iterations=20, max_nodes=1000)
     problem = make_problem(LANE_CHANGE)
     result = jax.jit(make_planner(cfg))(jax.random.key(0), problem)
-    path = save_plan_figure(tmp_path / "plan.png", problem, result, cfg)
+    fig, ax = plt.subplots(figsize=(12, 4))
+    plot_plan(ax, problem, result, cfg)
+    path = save_figure(fig, tmp_path / "plan.png")
     assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and path.stat().st_size > 20_000
 
 

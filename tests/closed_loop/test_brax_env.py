@@ -6,7 +6,8 @@ import jax.numpy as jnp
 import numpy as np
 from brax.envs.wrappers import training
 
-from jaxav.sim import brax_env, env
+from jaxav.closed_loop import brax_env
+from jaxav.sim import env
 from jaxav.sim.scenario import ScenarioConfig, sample
 
 CFG = env.EnvConfig(scenario=ScenarioConfig(num_vehicles=(0, 0)), max_steps=20)

@@ -1,5 +1,5 @@
 """The detector (or its surrogate) on the frames of a source, matched to their ground
-truth: the one code path of the training evaluation (``train.evaluation``) and of
+truth: the one code path of the training evaluation (``train.validation``) and of
 ``python -m eval detector``.
 
 - ``match_source``: ``model.predict`` on the evaluation batches of a source
@@ -12,7 +12,7 @@ truth: the one code path of the training evaluation (``train.evaluation``) and o
 - ``surrogate_matches``: ``surrogate.perceive`` on the same ground truth, matched the
   same way, so the surrogate is scored with the detector's metrics.
 - ``uncertainty_profiles``: the predicted sigmas of the true positives against distance
-  and azimuth (Fig. 6 of the paper; drawn by ``viz.plot_uncertainty_profiles``).
+  and azimuth (Fig. 6 of the paper; drawn by ``jaxav.perception.figures.plot_uncertainty_profiles``).
 """
 
 from __future__ import annotations

@@ -28,7 +28,7 @@ import jax.numpy as jnp
 from brax.envs.base import Env, State
 
 from jaxav.geometry import transform_poses
-from jaxav.planning.problem import belief_from_boxes
+from jaxav.datatypes import belief_from_boxes
 from jaxav.sim import env
 from jaxav.sim.scenario import Scenario
 

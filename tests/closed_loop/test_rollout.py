@@ -12,9 +12,9 @@ from flax import nnx
 from scipy import stats
 
 from jaxav.config import load_config
-from jaxav.evaluation import closed_loop as cl
-from jaxav.evaluation import metrics as M
-from jaxav.evaluation.perception import (PerceptionConfig, belief_from_detections, make_perceive, select_points,
+from jaxav.closed_loop import rollout as cl
+from jaxav.closed_loop import outcomes as M
+from jaxav.closed_loop.perceive import (PerceptionConfig, belief_from_detections, make_perceive, select_points,
                                         view_points)
 from jaxav.perception import surrogate as S
 from jaxav.perception.metrics import FrameDetections

@@ -1,4 +1,5 @@
-"""Figures of scenes and scans (matplotlib, Agg backend; imported only where drawn)."""
+"""Figures of the world: scenes, scans and boxes, and the figure writer every layer's
+figures use (matplotlib, Agg backend; import this module only to draw)."""
 
 from __future__ import annotations
 
@@ -12,6 +13,7 @@ import numpy as np  # noqa: E402
 from matplotlib.patches import Polygon  # noqa: E402
 
 from jaxav.geometry import box_corners_bev  # noqa: E402
+from jaxav.sim.lidar import Scan  # noqa: E402
 from jaxav.sim.scenario import Scenario  # noqa: E402
 
 
@@ -57,8 +59,6 @@ def plot_scenario(ax, scenario: Scenario) -> None:
 def plot_points_world(ax, points_lidar, valid, instance, ego_state, mount_height: float) -> None:
     """LiDAR points ``[P, 4]`` (LiDAR frame) drawn in the world frame of the scenario:
     ground returns (``instance`` < 0 other than clutter) faint, objects coloured by height."""
-    from jaxav.sim.lidar import Scan
-
     valid, instance = np.asarray(valid), np.asarray(instance)
     pts = np.asarray(points_lidar)
     yaw = float(ego_state[2])
@@ -70,54 +70,6 @@ def plot_points_world(ax, points_lidar, valid, instance, ego_state, mount_height
     sc = ax.scatter(xy[objects, 0], xy[objects, 1], c=pts[objects, 2] + mount_height, s=1.0, cmap="plasma",
                     vmin=0.0, vmax=2.0, zorder=3, linewidths=0, rasterized=True)
     ax.figure.colorbar(sc, ax=ax, pad=0.01, fraction=0.02, label="height above ground [m]")
-
-
-def plot_binned(ax, x, y, step: float, label: str, color, min_count: int = 3) -> None:
-    """The mean of ``y [N]`` in bins of width ``step`` of ``x [N]`` (edges at multiples
-    of ``step``) as a line over the bin centres, with the 25-75% band shaded; bins with
-    fewer than ``min_count`` samples are left out."""
-    x, y = np.asarray(x), np.asarray(y)
-    if len(x) == 0:
-        return
-    first = np.floor(x.min() / step)
-    bins = (np.floor(x / step) - first).astype(int)
-    rows = [
-        (step * (first + b + 0.5), y[bins == b].mean(), *np.percentile(y[bins == b], [25, 75]))
-        for b in range(bins.max() + 1)
-        if np.sum(bins == b) >= min_count
-    ]
-    if not rows:
-        return
-    centre, mean, q25, q75 = np.array(rows).T
-    ax.plot(centre, mean, color=color, marker="o", ms=3, label=label)
-    ax.fill_between(centre, q25, q75, color=color, alpha=0.2, lw=0)
-
-
-def plot_uncertainty_profiles(distance, azimuth, sigma: dict, quantities, title: str):
-    """Fig. 6 of the paper: predicted stds ``sigma[kind] [N, Q]`` (one line per kind,
-    e.g. total / epistemic / aleatoric, binned means with 25-75% bands) of the
-    ``quantities [Q]`` against ``distance [N]`` (m, top row, 5 m bins) and ``azimuth
-    [N]`` (deg, bottom row, 10 deg bins). Returns the figure."""
-    fig, axes = plt.subplots(2, len(quantities), figsize=(4.2 * len(quantities), 7.0), squeeze=False)
-    colors = dict(zip(("total", "epistemic", "aleatoric"), ("tab:red", "tab:blue", "tab:green")))
-    rows = ((distance, "distance [m]", 5.0), (azimuth, "azimuth of observation [deg]", 10.0))
-    for row, (x, xlabel, step) in enumerate(rows):
-        for q, name in enumerate(quantities):
-            ax = axes[row, q]
-            for kind, s in sigma.items():
-                plot_binned(ax, x, np.asarray(s)[:, q], step, kind, colors.get(kind))
-            ax.set_xlabel(xlabel)
-            ax.set_ylabel("predicted std [m]")
-            ax.grid(alpha=0.3)
-            if row == 0:
-                ax.set_title(name)
-    if axes[0, 0].get_legend_handles_labels()[0]:
-        axes[0, 0].legend(fontsize=8)
-    else:
-        axes[0, 0].text(0.5, 0.5, "too few true positives", ha="center", transform=axes[0, 0].transAxes)
-    fig.suptitle(title)
-    fig.tight_layout()
-    return fig
 
 
 def save_figure(fig, path: str | pathlib.Path) -> pathlib.Path:

@@ -1,0 +1,84 @@
+"""The packages import one way, from the shared types at the bottom up to the command
+lines: every import of every module (function-level imports included) is read from its
+source and checked against the table of allowed dependencies."""
+
+import ast
+import pathlib
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+
+FOUNDATION = {"jaxav.config", "jaxav.geometry", "jaxav.checkpoint"}
+# Each unit (a jaxav package, a foundation module, a command-line package) and the units
+# it may import besides itself. Read top to bottom, it is the stack.
+ALLOWED = {
+    "jaxav.config": set(),
+    "jaxav.geometry": set(),
+    "jaxav.checkpoint": {"jaxav.config"},
+    "jaxav.datatypes": FOUNDATION,
+    "jaxav.sim": FOUNDATION | {"jaxav.datatypes"},
+    "jaxav.data": FOUNDATION | {"jaxav.datatypes", "jaxav.sim"},
+    "jaxav.perception": FOUNDATION | {"jaxav.datatypes", "jaxav.sim", "jaxav.data"},
+    "jaxav.planning": FOUNDATION | {"jaxav.datatypes", "jaxav.sim"},
+    "jaxav.closed_loop": FOUNDATION | {"jaxav.datatypes", "jaxav.sim", "jaxav.data", "jaxav.perception",
+                                       "jaxav.planning"},
+    "train": FOUNDATION | {"jaxav.datatypes", "jaxav.sim", "jaxav.data", "jaxav.perception"},
+    "eval": FOUNDATION | {"jaxav.datatypes", "jaxav.sim", "jaxav.data", "jaxav.perception", "jaxav.planning",
+                          "jaxav.closed_loop", "train"},
+}
+
+
+def unit_of(module: str) -> str | None:
+    """The unit of a dotted module name (``None`` for third-party modules)."""
+    parts = module.split(".")
+    if parts[0] in ("train", "eval"):
+        return parts[0]
+    if parts[0] != "jaxav" or len(parts) == 1:
+        return None
+    return ".".join(parts[:2])
+
+
+def imports_of(path: pathlib.Path) -> list[tuple[int, str]]:
+    """``(line, module)`` of every absolute import in a source file."""
+    found = []
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.Import):
+            found += [(node.lineno, alias.name) for alias in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            assert node.level == 0, f"{path}:{node.lineno}: relative import"
+            # ``from jaxav import sim`` imports the package jaxav.sim.
+            found += [(node.lineno, f"{node.module}.{alias.name}" if node.module == "jaxav" else node.module)
+                      for alias in node.names]
+    return found
+
+
+def sources() -> list[pathlib.Path]:
+    return sorted(p for top in ("jaxav", "train", "eval") for p in (ROOT / top).rglob("*.py"))
+
+
+def module_of(path: pathlib.Path) -> str:
+    """The dotted name of a source file (a package for its ``__init__.py``)."""
+    parts = path.relative_to(ROOT).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def test_every_unit_is_in_the_table():
+    units = {unit_of(module_of(p)) for p in sources()}
+    assert units - {None} <= set(ALLOWED), units - set(ALLOWED)
+
+
+def test_no_module_imports_upward():
+    bad = []
+    for path in sources():
+        own = unit_of(module_of(path))
+        for line, module in imports_of(path):
+            unit = unit_of(module)
+            if unit is not None and unit != own and unit not in ALLOWED[own]:
+                bad.append(f"{path.relative_to(ROOT)}:{line}: {own} imports {module}")
+    assert not bad, "\n".join(bad)
+
+
+def test_the_check_sees_an_upward_import(tmp_path):
+    source = tmp_path / "env.py"
+    source.write_text("def f():\n    from jaxav.planning.risk import in_road\n    from jaxav import closed_loop\n")
+    assert [unit_of(m) for _, m in imports_of(source)] == ["jaxav.planning", "jaxav.closed_loop"]
+    assert not {"jaxav.planning", "jaxav.closed_loop"} & ALLOWED["jaxav.sim"]
