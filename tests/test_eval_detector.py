@@ -5,15 +5,15 @@ two generated KITTI-layout frames; and one-line errors for a bad model path."""
 import json
 import pathlib
 
+import jax
 import pytest
-from flax import nnx
 
 from eval.__main__ import main
 from eval.detector import KEY_METRICS
 from jaxav import checkpoint
 from jaxav.data import generate
 from jaxav.perception import surrogate
-from jaxav.perception.model import PointRCNN
+from jaxav.perception.model import init_model
 from train import config as train_config
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -24,7 +24,7 @@ TINY = ROOT / "configs" / "train" / "tiny.py"
 def model_dir(tmp_path_factory) -> pathlib.Path:
     cfg = train_config.load(TINY)
     path = tmp_path_factory.mktemp("model") / "m"
-    model = PointRCNN(cfg.model, rngs=nnx.Rngs(0))
+    model = init_model(cfg.model, jax.random.key(0))
     checkpoint.save_model(path, model, cfg.model, info={"train_config": checkpoint.config_to_dict(cfg)})
     return path
 

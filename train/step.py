@@ -15,6 +15,7 @@ computation (GSPMD), so the loss, normalisations included, is the single-device 
 from __future__ import annotations
 
 import dataclasses
+import functools
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -27,7 +28,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from jaxav.data.dataset import Batch
 from jaxav.perception.losses import detector_loss
-from jaxav.perception.model import DetectorConfig, PointRCNN
+from jaxav.perception.model import DetectorConfig, PointRCNN, init_model
 from train import schedule
 from train.config import TrainConfig
 from train.schedule import Phase
@@ -60,9 +61,8 @@ def abstract_model(cfg: DetectorConfig) -> tuple[nnx.GraphDef, nnx.State]:
 
 
 def init_params(cfg: DetectorConfig, seed: int) -> nnx.State:
-    """The initial ``PointRCNN`` state, built in one jit call (eager initialisation
-    dispatches every layer's op on its own and is much slower)."""
-    return jax.jit(lambda key: nnx.state(PointRCNN(cfg, rngs=nnx.Rngs(key))))(init_key(seed))
+    """The state of the initial ``PointRCNN`` (``model.init_model``)."""
+    return nnx.state(init_model(cfg, init_key(seed)))
 
 
 def init_opt_state(cfg: TrainConfig, phase: Phase, params: nnx.State) -> optax.OptState:
@@ -122,12 +122,15 @@ def make_parallel(devices: Sequence[jax.Device], batch_size: int) -> Parallel:
     return Parallel(Mesh(np.asarray(devices), (DATA_AXIS,)))
 
 
+@functools.cache
 def make_train_step(
     graphdef: nnx.GraphDef, cfg: TrainConfig, phase: Phase, parallel: Parallel
 ) -> Callable[[TrainState, Batch, jax.Array], tuple[TrainState, dict[str, jax.Array]]]:
     """The jitted step of ``phase``: gradients of the phase loss with respect to the
     phase's trainable parameters only, one optimiser update. ``step(state, batch, key)
-    -> (state, metrics)``; the metrics include the gradient's global norm."""
+    -> (state, metrics)``; the metrics include the gradient's global norm. One per
+    (hashable) ``(graphdef, cfg, phase, parallel)`` for the process: a run resumed in
+    the same process, or run again, reuses the compiled step."""
     tx = schedule.optimizer(cfg, phase)
     filt = schedule.trainable(phase)
 

@@ -18,10 +18,9 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 import numpy as np
-from flax import nnx
 
 from jaxav.config import load_config
-from jaxav.perception.model import DetectorConfig, PointRCNN, predict
+from jaxav.perception.model import DetectorConfig, init_model, predict
 
 CONFIGS = pathlib.Path(__file__).resolve().parents[2] / "configs" / "detector"
 
@@ -51,7 +50,7 @@ def bench_config(name: str, samples: list[int], repeats: int, seed: int) -> dict
     """Times ``predict`` for each T; the T values are timed in alternation (one call of
     each per round) so that a busy machine slows them alike."""
     cfg = load_config(CONFIGS / f"{name}.py")
-    model = PointRCNN(cfg, rngs=nnx.Rngs(seed))
+    model = init_model(cfg, jax.random.key(seed))
     points, valid = synthetic_frame(cfg, seed)
     key = jax.random.key(seed)
     out: dict[str, Any] = {"num_points": cfg.num_points, "rois": cfg.rpn.nms_post_test}

@@ -46,6 +46,14 @@ class PointRCNN(nnx.Module):
         self.rcnn = rcnn_lib.RCNN(cfg.rcnn, self.rpn.backbone.out_channels, rngs=rngs)
 
 
+def init_model(cfg: DetectorConfig, key: jax.Array) -> PointRCNN:
+    """A freshly initialised ``PointRCNN(cfg, rngs=nnx.Rngs(key))``, built in one jit call
+    (eager initialisation dispatches, and compiles, every layer's initialiser on its own:
+    tens of seconds on a CPU)."""
+    graphdef, _ = nnx.split(nnx.eval_shape(lambda: PointRCNN(cfg, rngs=nnx.Rngs(0))))
+    return nnx.merge(graphdef, jax.jit(lambda k: nnx.state(PointRCNN(cfg, rngs=nnx.Rngs(k))))(key))
+
+
 @struct.dataclass
 class Detections:
     """Detections of a batch with their uncertainty, fixed capacity ``K``; box

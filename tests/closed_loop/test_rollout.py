@@ -8,7 +8,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from flax import nnx
 from scipy import stats
 
 from jaxav.config import load_config
@@ -18,7 +17,7 @@ from jaxav.closed_loop.perceive import (PerceptionConfig, belief_from_detections
                                         view_points)
 from jaxav.perception import surrogate as S
 from jaxav.perception.metrics import FrameDetections
-from jaxav.perception.model import PointRCNN
+from jaxav.perception.model import init_model
 from jaxav.perception.uncertainty import spatial_uncertainty
 from jaxav.planning.types import Path, PlanResult
 from jaxav.sim import env
@@ -67,7 +66,7 @@ def test_surrogate_closed_loop_runs_each_planner(planner, scenes, surrogate):
 
 def test_detector_closed_loop_runs(scenes):
     model_cfg = load_config("configs/detector/tiny.py")
-    model = PointRCNN(model_cfg, rngs=nnx.Rngs(0))
+    model = init_model(model_cfg, jax.random.key(0))
     perception = PerceptionConfig(mode="detector", num_samples=2)
     cfg = cl.ClosedLoopConfig(env=dataclasses.replace(ENV, max_steps=10), planner=PLANNERS[0], perception=perception)
     ep = cl.make_rollout(cfg, make_perceive(perception, model=model))(*scenes)

@@ -1,5 +1,6 @@
-"""The whole detector: configurations, a tiny model that overfits two simulated frames,
-and inference with T MC-dropout passes in one jit call."""
+"""The whole detector: configurations, inference with T MC-dropout passes in one jit
+call (its invariants on an untrained model), and a tiny model that overfits two
+simulated frames and then finds their cars."""
 
 import pathlib
 
@@ -13,9 +14,10 @@ from flax import nnx
 from jaxav import geometry as G
 from jaxav.config import load_config
 from jaxav.perception.losses import detector_loss
-from jaxav.perception.model import DetectorConfig, PointRCNN, predict
+from jaxav.perception.model import DetectorConfig, PointRCNN, init_model, predict
 
 CONFIGS = pathlib.Path(__file__).resolve().parents[2] / "configs" / "detector"
+OVERFIT_STEPS = 250
 
 
 @pytest.mark.parametrize("name", ["tiny", "cpu", "paper"])
@@ -68,11 +70,32 @@ def _batch(cfg: DetectorConfig) -> tuple[jax.Array, jax.Array, jax.Array, jax.Ar
     return jnp.asarray(points), jnp.ones(points.shape[:2], bool), jnp.asarray(gt), jnp.asarray(gt_valid)
 
 
-def test_tiny_model_overfits_two_frames_and_predicts_with_uncertainty():
+def test_untrained_model_predicts_with_uncertainty_in_one_call():
+    """The invariants of ``predict`` on the detections of an untrained model."""
+    cfg = load_config(CONFIGS / "tiny.py")
+    points, valid, _, _ = _batch(cfg)
+    model = init_model(cfg, jax.random.key(0))
+    det = predict(model, points, valid, jax.random.key(7), num_samples=cfg.num_samples)
+    assert det.box.shape == (2, cfg.max_detections, 7) and det.total.shape == (2, cfg.max_detections, 7)
+    ok = np.asarray(det.valid)
+    assert ok.sum(1).min() >= 2  # something to check in each frame
+    assert np.all(np.asarray(det.epistemic)[ok] > 0) and np.all(np.asarray(det.aleatoric)[ok] > 0)
+    np.testing.assert_allclose(det.total, det.epistemic + det.aleatoric, rtol=1e-6)
+    assert np.all(np.asarray(det.mutual_info)[ok] <= np.asarray(det.entropy)[ok] + 1e-6)
+    assert np.all(np.asarray(det.mutual_info)[ok] >= -1e-6)
+    assert np.all(np.asarray(det.box)[~ok] == 0)
+    # The same key reproduces the passes; another key draws other dropout masks.
+    again = predict(model, points, valid, jax.random.key(7), num_samples=cfg.num_samples)
+    np.testing.assert_array_equal(again.epistemic, det.epistemic)
+    other = predict(model, points, valid, jax.random.key(8), num_samples=cfg.num_samples)
+    assert not np.allclose(other.epistemic[ok], det.epistemic[ok])
+
+
+def test_tiny_model_overfits_two_frames():
     cfg = load_config(CONFIGS / "tiny.py")
     points, valid, gt_boxes, gt_valid = _batch(cfg)
-    model = PointRCNN(cfg, rngs=nnx.Rngs(0))
-    steps = 250
+    model = init_model(cfg, jax.random.key(0))
+    steps = OVERFIT_STEPS
     # The PointRCNN recipe: AdamW with a one-cycle schedule and gradient clipping at 1.
     schedule = optax.cosine_onecycle_schedule(steps, 3e-3, 0.3, 10.0, 100.0)
     tx = optax.chain(optax.clip_by_global_norm(1.0), optax.adamw(schedule, weight_decay=1e-3))
@@ -91,19 +114,8 @@ def test_tiny_model_overfits_two_frames_and_predicts_with_uncertainty():
     assert np.mean(box_loss[-10:]) < 0.2 * np.mean(box_loss[:3])
 
     det = predict(model, points, valid, jax.random.key(7), num_samples=cfg.num_samples)
-    assert det.box.shape == (2, cfg.max_detections, 7) and det.total.shape == (2, cfg.max_detections, 7)
     for b in range(2):
         gt = gt_boxes[b][gt_valid[b]]
         iou = np.where(np.asarray(det.valid[b])[None], np.asarray(G.bev_iou_matrix(gt, det.box[b])), 0.0)
         assert np.all(iou.max(1) > 0.5), iou.max(1)  # every car found
         assert np.all(np.asarray(det.score[b])[iou.argmax(1)] > 0.6)
-    ok = np.asarray(det.valid)
-    assert np.all(np.asarray(det.epistemic)[ok] > 0) and np.all(np.asarray(det.aleatoric)[ok] > 0)
-    np.testing.assert_allclose(det.total, det.epistemic + det.aleatoric, rtol=1e-6)
-    assert np.all(np.asarray(det.mutual_info)[ok] <= np.asarray(det.entropy)[ok] + 1e-6)
-    assert np.all(np.asarray(det.box)[~ok] == 0)
-    # The same key reproduces the passes; another key draws other dropout masks.
-    again = predict(model, points, valid, jax.random.key(7), num_samples=cfg.num_samples)
-    np.testing.assert_array_equal(again.epistemic, det.epistemic)
-    other = predict(model, points, valid, jax.random.key(8), num_samples=cfg.num_samples)
-    assert not np.allclose(other.epistemic[ok], det.epistemic[ok])

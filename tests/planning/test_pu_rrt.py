@@ -35,38 +35,48 @@ def plan():
     return jitted_planner(CFG)
 
 
+@functools.partial(jax.jit, static_argnames="cfg")
+def waypoint_checks(problem, path, cfg):
+    """Per waypoint of the whole padded path ``[P]``, recomputed independently of the
+    tree: the chance value, a collision with a kept box, the road test, a SAT overlap of
+    the nominal boxes at the waypoint's time, and (``stop_check``) the stop's risk and
+    feasibility. One compilation per configuration, whatever the path's length."""
+    keep = risk.kept_obstacles(problem.obstacles, cfg)
+    s_j = risk.obstacle_covariance(problem.obstacles, cfg)
+    half = problem.ego_half_extent
+
+    def one(state, cov, time):
+        r, hit = risk.checks_with_prediction(state[:3], cov, time, half, problem.obstacles, s_j, keep, cfg)
+        ego = jnp.concatenate([state[:2], jnp.zeros(1), 2 * half, jnp.ones(1), state[2:3]])
+        overlap = jax.vmap(lambda b: bev_boxes_overlap(ego, b))(problem.obstacles.boxes(time)) & keep
+        stop_r, stop_ok = (stopping.stop_checks(state, cov, time, half, problem, s_j, keep, cfg) if cfg.stop_check
+                           else (jnp.zeros(()), jnp.ones((), bool)))
+        return {"risk": r, "hit": hit, "road": problem.road.contains(state[:3], half), "overlap": overlap.any(),
+                "stop_risk": stop_r, "stop_ok": stop_ok}
+
+    return jax.vmap(one)(path.states, path.covs, path.time)
+
+
 def assert_path_is_safe(problem, result, cfg, chance=True):
     """Every waypoint: in the road, no overlap with any kept nominal box at its time
     (geometry's SAT), (``chance``) risk below 1 - p_safe, recomputed, and (``stop_check``)
     a stopping manoeuvre that passes the same tests."""
-    path = result.path
-    n = int(path.length)
-    assert n >= 1 and bool(path.valid[:n].all()) and not bool(path.valid[n:].any())
+    path = jax.tree.map(np.asarray, result.path)
+    n = int(path.valid.sum())
+    assert n >= 1 and path.valid[:n].all() and not path.valid[n:].any()
     for leaf in (path.states, path.covs, path.risk, path.time):
-        assert np.isfinite(np.asarray(leaf)).all()
-    keep = risk.kept_obstacles(problem.obstacles, cfg)
-    s_j = risk.obstacle_covariance(problem.obstacles, cfg)
-    states, covs, times = path.states[:n], path.covs[:n], path.time[:n]
-    r, hit = jax.vmap(lambda s, c, t: risk.checks_with_prediction(s[:3], c, t, problem.ego_half_extent,
-                                                                  problem.obstacles, s_j, keep, cfg))(states, covs, times)
-    road_ok = jax.vmap(lambda s: problem.road.contains(s[:3], problem.ego_half_extent))(states)
-    assert bool(road_ok.all()) and not bool(hit.any())
-    ego = jnp.concatenate([states[:, :2], jnp.zeros((n, 1)), jnp.tile(2 * problem.ego_half_extent, (n, 1)),
-                           jnp.ones((n, 1)), states[:, 2:3]], 1)
-    overlaps = jax.vmap(lambda e, t: jax.vmap(lambda b: bev_boxes_overlap(e, b))(problem.obstacles.boxes(t)))(
-        ego, times)
-    assert not bool((overlaps & keep).any())
+        assert np.isfinite(leaf).all()
+    checks = {k: np.asarray(v)[:n] for k, v in waypoint_checks(problem, result.path, cfg).items()}
+    assert checks["road"].all() and not checks["hit"].any() and not checks["overlap"].any()
     if chance:
-        assert float(r.max()) < 1 - cfg.p_safe
-    np.testing.assert_allclose(r, path.risk[:n], rtol=1e-4, atol=1e-6)
-    np.testing.assert_allclose(np.diff(np.asarray(times)), cfg.dt, atol=1e-4)  # one node per step, none repeated
-    np.testing.assert_allclose(states[0], problem.ego_state)
-    if cfg.stop_check:
-        stop_risk, stop_ok = jax.vmap(lambda s, c, t: stopping.stop_checks(
-            s, c, t, problem.ego_half_extent, problem, s_j, keep, cfg))(states[1:], covs[1:], times[1:])
-        assert bool(stop_ok.all())
+        assert checks["risk"].max() < 1 - cfg.p_safe
+    np.testing.assert_allclose(checks["risk"], path.risk[:n], rtol=1e-4, atol=1e-6)
+    np.testing.assert_allclose(np.diff(path.time[:n]), cfg.dt, atol=1e-4)  # one node per step, none repeated
+    np.testing.assert_allclose(path.states[0], np.asarray(problem.ego_state))
+    if cfg.stop_check:  # from the first waypoint after the root on
+        assert checks["stop_ok"][1:].all()
         if chance:
-            assert float(stop_risk.max(initial=0.0)) < 1 - cfg.p_safe
+            assert checks["stop_risk"][1:].max(initial=0.0) < 1 - cfg.p_safe
 
 
 def test_lane_change_reaches_the_goal_with_every_waypoint_safe(plan, lane_change):
@@ -182,13 +192,10 @@ def test_variants_differ_by_configuration_only(lane_change):
         assert_path_is_safe(lane_change, results[name], cfg, chance=cfg.chance_constraint)
     # CL-RRT knows no obstacle uncertainty: under PU-RRT's beliefs its path is riskier.
     pu = PlannerConfig()
-    keep, s_j = risk.kept_obstacles(lane_change.obstacles, pu), risk.obstacle_covariance(lane_change.obstacles, pu)
 
-    def max_risk(result):
-        n = int(result.path.length)
-        return float(jax.vmap(lambda s, c, t: risk.checks_with_prediction(s[:3], c, t, lane_change.ego_half_extent,
-                                                                          lane_change.obstacles, s_j, keep, pu)[0])(
-            result.path.states[:n], result.path.covs[:n], result.path.time[:n]).max())
+    def max_risk(result):  # under PU-RRT's beliefs (its configuration)
+        r = np.asarray(waypoint_checks(lane_change, result.path, pu)["risk"])
+        return float(r[np.asarray(result.path.valid)].max())
 
     assert max_risk(results["pu_rrt"]) < 1 - pu.p_safe <= max_risk(results["cl_rrt"])
 

@@ -1,16 +1,18 @@
-"""``python -m train`` on the tiny configuration: end to end (three phases, checkpoints,
-logs, evaluation, model), a ``kill -9`` and resume that ends where an uninterrupted run
-ends, data parallelism on two forced host devices, and clear configuration errors.
+"""``python -m train`` on the tiny configuration: end to end in this process (three
+phases, checkpoints, logs, evaluation, model); a run resumed from an earlier checkpoint,
+and a run of the command line killed with ``kill -9`` and resumed, both end where the
+uninterrupted run ends; clear configuration errors. (The data-parallel step on two
+devices: ``tests/test_two_devices.py``.)
 
-Runs are subprocesses sharing one JAX compilation cache, so only the first compiles."""
+The resumed runs reuse the compiled steps (``step.make_train_step`` is cached per
+configuration); the killed subprocess loads them from the suite's compilation cache."""
 
 import json
-import os
 import pathlib
+import shutil
 import signal
 import subprocess
 import sys
-import textwrap
 import time
 
 import jax
@@ -27,30 +29,8 @@ from train.trainer import train_and_evaluate
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 TINY = ROOT / "configs" / "train" / "tiny.py"
-TIMEOUT = 600  # s per subprocess
-
-
-@pytest.fixture(scope="module")
-def env(tmp_path_factory):
-    """The environment of the subprocesses: one shared compilation cache."""
-    cache = tmp_path_factory.mktemp("jax_cache")
-    return {
-        **os.environ,
-        "JAX_COMPILATION_CACHE_DIR": str(cache),
-        "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0",
-        "JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES": "0",
-        "JAX_PLATFORMS": "cpu",
-    }
-
-
-def _train_command(workdir: pathlib.Path) -> list[str]:
-    return [sys.executable, "-m", "train", "--config", str(TINY), "--workdir", str(workdir)]
-
-
-def _run(workdir: pathlib.Path, env: dict) -> subprocess.CompletedProcess:
-    out = subprocess.run(_train_command(workdir), env=env, cwd=ROOT, capture_output=True, text=True, timeout=TIMEOUT)
-    assert out.returncode == 0, out.stderr[-3000:]
-    return out
+KEEP = ["keep_checkpoints=4"]  # bookkeeping (may change on resume): all 4 checkpoints of the 8 steps stay
+TIMEOUT = 600  # s for the subprocess
 
 
 def _records(workdir: pathlib.Path) -> list[dict]:
@@ -58,18 +38,29 @@ def _records(workdir: pathlib.Path) -> list[dict]:
     return [{k: v for k, v in r.items() if k != "steps_per_s"} for r in read_records(workdir / "metrics.jsonl")]
 
 
+def _assert_same_run(workdir: pathlib.Path, reference: pathlib.Path) -> None:
+    """The same final parameters (bit for bit), logs and evaluation."""
+    a = nnx.state(checkpoint.load_model(workdir / "model"))
+    b = nnx.state(checkpoint.load_model(reference / "model"))
+    assert jax.tree.structure(a) == jax.tree.structure(b)
+    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)):
+        np.testing.assert_array_equal(x, y)
+    assert _records(workdir) == _records(reference)
+    assert (workdir / "eval.json").read_text() == (reference / "eval.json").read_text()
+
+
 @pytest.fixture(scope="module")
-def uninterrupted(tmp_path_factory, env):
+def uninterrupted(tmp_path_factory):
     workdir = tmp_path_factory.mktemp("uninterrupted")
-    _run(workdir, env)
+    train_and_evaluate(train_config.load(TINY, KEEP), workdir)
     return workdir
 
 
 def test_tiny_config_trains_end_to_end(uninterrupted):
-    cfg = train_config.load(TINY)
+    cfg = train_config.load(TINY, KEEP)
     workdir = uninterrupted
-    # 16 train frames, 2 a step: 4 + 2 + 2 steps; checkpoints every 2 steps, the last 3 kept.
-    assert sorted(int(p.name) for p in (workdir / "checkpoints").iterdir()) == [4, 6, 8]
+    # 16 train frames, 2 a step: 4 + 2 + 2 steps; checkpoints every 2 steps.
+    assert sorted(int(p.name) for p in (workdir / "checkpoints").iterdir()) == [2, 4, 6, 8]
     records = read_records(workdir / "metrics.jsonl")
     train = [r for r in records if r["split"] == "train"]
     assert [r["step"] for r in train] == list(range(1, 9))
@@ -93,10 +84,24 @@ def test_tiny_config_trains_end_to_end(uninterrupted):
     assert meta["stream_position"] == 8 * cfg.batch_size and meta["phase"] == "aleatoric"
 
 
-def test_killed_run_resumes_to_the_uninterrupted_result(uninterrupted, tmp_path, env):
+def test_a_run_resumed_mid_phase_ends_where_the_uninterrupted_run_ends(uninterrupted, tmp_path):
+    """Everything after step 2 removed (mid ``rpn``: the optimiser state comes back from
+    the checkpoint), then the same call again."""
+    workdir = tmp_path / "resumed"
+    shutil.copytree(uninterrupted, workdir)
+    for step in (4, 6, 8):
+        shutil.rmtree(workdir / "checkpoints" / str(step))
+    shutil.rmtree(workdir / "model")
+    (workdir / "eval.json").unlink()
+    train_and_evaluate(train_config.load(TINY, KEEP), workdir)
+    _assert_same_run(workdir, uninterrupted)
+
+
+def test_killed_command_line_run_resumes_to_the_uninterrupted_result(uninterrupted, tmp_path):
     workdir = tmp_path / "killed"
     log = (tmp_path / "killed.log").open("w")
-    proc = subprocess.Popen(_train_command(workdir), env=env, cwd=ROOT, stdout=log, stderr=log)
+    command = [sys.executable, "-m", "train", "--config", str(TINY), "--workdir", str(workdir)]  # keeps 3
+    proc = subprocess.Popen(command, cwd=ROOT, stdout=log, stderr=log)
     first = workdir / "checkpoints" / "2"  # appears (renamed from a temporary directory) once complete
     deadline = time.monotonic() + TIMEOUT
     while not first.exists() and proc.poll() is None and time.monotonic() < deadline:
@@ -109,14 +114,9 @@ def test_killed_run_resumes_to_the_uninterrupted_result(uninterrupted, tmp_path,
     steps = [int(p.name) for p in (workdir / "checkpoints").iterdir() if p.name.isdigit()]
     assert max(steps) < 8  # killed mid-run
 
-    _run(workdir, env)
-    a = nnx.state(checkpoint.load_model(workdir / "model"))
-    b = nnx.state(checkpoint.load_model(uninterrupted / "model"))
-    assert jax.tree.structure(a) == jax.tree.structure(b)
-    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)):
-        np.testing.assert_array_equal(x, y)
-    assert _records(workdir) == _records(uninterrupted)
-    assert (workdir / "eval.json").read_text() == (uninterrupted / "eval.json").read_text()
+    train_and_evaluate(train_config.load(TINY), workdir)
+    _assert_same_run(workdir, uninterrupted)
+    assert sorted(int(p.name) for p in (workdir / "checkpoints").iterdir()) == [4, 6, 8]  # the newest 3
 
 
 def test_resuming_under_another_configuration_is_an_error(uninterrupted):
@@ -126,53 +126,6 @@ def test_resuming_under_another_configuration_is_an_error(uninterrupted):
     cfg = train_config.load(TINY, ["learning_rate=0.001", "eval_frames=2"])
     with pytest.raises(checkpoint.CheckpointError, match=r"another configuration \(differs in learning_rate\)"):
         train_and_evaluate(cfg, uninterrupted)
-
-
-PARALLEL_SCRIPT = textwrap.dedent(
-    """
-    import json, sys
-    import jax, numpy as np
-    from jaxav.data import dataset
-    from train import config, schedule, step as S
-
-    cfg = config.load(sys.argv[1])
-    source = dataset.make_source(cfg.data, "train")
-    batch = dataset.train_batch(source, cfg.data, cfg.batch_size, cfg.seed, 0)
-    phase = schedule.phases(cfg, len(source))[-1]  # aleatoric: the whole forward pass, stage 2 trains
-    graphdef, _ = S.abstract_model(cfg.model)
-    params = S.init_params(cfg.model, cfg.seed)
-    out = {}
-    for n in (1, 2):
-        par = S.make_parallel(jax.devices()[:n], cfg.batch_size)
-        state = par.put_replicated(S.TrainState(params, S.init_opt_state(cfg, phase, params)))
-        sharded = par.put_batch(batch)
-        new, metrics = S.make_train_step(graphdef, cfg, phase, par)(state, sharded, S.step_key(cfg.seed, 0))
-        out[n] = {
-            "devices": [len(sharded.points.sharding.device_set), len(jax.tree.leaves(new)[0].sharding.device_set)],
-            "metrics": {k: float(v) for k, v in metrics.items()},
-            "params": [np.asarray(x).ravel().tolist() for x in jax.tree.leaves(new.params)],
-        }
-    json.dump({"num_devices": len(jax.devices()), "runs": out}, sys.stdout)
-    """
-)
-
-
-def test_two_host_devices_give_the_single_device_step(env):
-    """A step sharded over two (forced host) devices against the plain one-device step."""
-    two = {**env, "XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
-    out = subprocess.run(
-        [sys.executable, "-c", PARALLEL_SCRIPT, str(TINY)], env=two, cwd=ROOT, capture_output=True, text=True,
-        timeout=TIMEOUT,
-    )  # fmt: skip
-    assert out.returncode == 0, out.stderr[-3000:]
-    result = json.loads(out.stdout)
-    assert result["num_devices"] == 2
-    one, two = result["runs"]["1"], result["runs"]["2"]
-    assert one["devices"] == [1, 1] and two["devices"] == [2, 2]  # batch split, state replicated
-    for name, value in one["metrics"].items():
-        assert two["metrics"][name] == pytest.approx(value, rel=1e-4, abs=1e-6), name
-    for a, b in zip(one["params"], two["params"]):
-        np.testing.assert_allclose(b, a, atol=1e-5)
 
 
 def test_bad_configurations_give_clear_errors(capsys):

@@ -1,0 +1,47 @@
+"""What the whole suite shares: the real KITTI frames (skipped where ``../shared`` is
+absent), the ``slow`` marker, and one JAX compilation cache for the run.
+
+The cache: tests compile the same programs more than once (a model saved and loaded,
+the same rollout in a test and in the subprocess of another); XLA's persistent cache
+(``jax_compilation_cache_dir``) makes every compilation after the first a load. It is
+shared by the xdist workers and the subprocesses that tests start (through
+``JAX_COMPILATION_CACHE_DIR`` in their environment), kept in the run's own temporary
+folder, removed at its end, so a run never reads another run's entries (a cache the
+caller names in ``JAX_COMPILATION_CACHE_DIR`` is used as it is).
+"""
+
+import os
+import pathlib
+import shutil
+import tempfile
+
+import jax
+import pytest
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+KITTI_ROOT = ROOT.parent / "shared" / "data" / "kitti" / "training"
+MIN_CACHED_COMPILE_S = 0.5  # smaller programs compile faster than they load
+
+
+def pytest_configure(config):
+    config.addinivalue_line("markers", "slow: a check that takes tens of seconds (deselect with -m 'not slow')")
+    if "JAX_COMPILATION_CACHE_DIR" not in os.environ:  # the controller (or a plain run): the workers inherit it
+        config.jaxav_cache = tempfile.mkdtemp(prefix="jaxav-tests-jax-cache-")
+        os.environ["JAX_COMPILATION_CACHE_DIR"] = config.jaxav_cache
+        os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = str(MIN_CACHED_COMPILE_S)
+    jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
+    jax.config.update("jax_persistent_cache_min_compile_time_secs",
+                      float(os.environ.get("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", MIN_CACHED_COMPILE_S)))
+
+
+def pytest_unconfigure(config):
+    if hasattr(config, "jaxav_cache"):
+        shutil.rmtree(config.jaxav_cache, ignore_errors=True)
+
+
+@pytest.fixture(scope="session")
+def kitti_root() -> pathlib.Path:
+    """The three real KITTI training frames of ``../shared``; skips the test without them."""
+    if not (KITTI_ROOT / "velodyne").is_dir():
+        pytest.skip(f"no KITTI data at {KITTI_ROOT}")
+    return KITTI_ROOT

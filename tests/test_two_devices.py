@@ -1,0 +1,105 @@
+"""The two checks that need several devices, in one subprocess with two forced host
+devices: a training step sharded over both (batch split, state replicated) against the
+plain one-device step, and ``make_rollout`` over a two-device mesh (``shard_map``)
+against one device. The subprocess writes both results to an ``.npz`` that this
+process compares."""
+
+import os
+import pathlib
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+TINY = ROOT / "configs" / "train" / "tiny.py"
+TIMEOUT = 600  # s
+
+SCRIPT = textwrap.dedent("""
+    import sys
+
+    import jax
+    import numpy as np
+
+    from jaxav.closed_loop.perceive import PerceptionConfig, make_perceive
+    from jaxav.closed_loop.rollout import ClosedLoopConfig, make_rollout
+    from jaxav.data import dataset
+    from jaxav.planning.config import PlannerConfig
+    from jaxav.sim.env import EnvConfig
+    from jaxav.sim.scenario import sample
+    from train import config, schedule, step as S
+
+    assert len(jax.devices()) == 2, jax.devices()
+    out = {}
+
+    # A training step: the aleatoric phase runs the whole forward pass and trains stage 2.
+    cfg = config.load(sys.argv[2])
+    source = dataset.make_source(cfg.data, "train")
+    batch = dataset.train_batch(source, cfg.data, cfg.batch_size, cfg.seed, 0)
+    phase = schedule.phases(cfg, len(source))[-1]
+    graphdef, _ = S.abstract_model(cfg.model)
+    params = S.init_params(cfg.model, cfg.seed)
+    for name, devices in (("single", jax.devices()[:1]), ("mesh", jax.devices())):
+        par = S.make_parallel(devices, cfg.batch_size)
+        state = par.put_replicated(S.TrainState(params, S.init_opt_state(cfg, phase, params)))
+        sharded = par.put_batch(batch)
+        new, metrics = S.make_train_step(graphdef, cfg, phase, par)(state, sharded, S.step_key(cfg.seed, 0))
+        out[f"train/{name}/devices"] = np.array([len(sharded.points.sharding.device_set),
+                                                 len(jax.tree.leaves(new)[0].sharding.device_set)])
+        for key, value in metrics.items():
+            out[f"train/{name}/metric/{key}"] = np.asarray(value)
+        for i, leaf in enumerate(jax.tree.leaves(new.params)):
+            out[f"train/{name}/param/{i}"] = np.asarray(leaf)
+
+    # Closed-loop episodes.
+    loop = ClosedLoopConfig(env=EnvConfig(max_steps=20), perception=PerceptionConfig(mode="ground_truth"),
+                            planner=PlannerConfig(max_iterations=40, max_nodes=800), replan_every=10)
+    perceive = make_perceive(loop.perception)
+    k_scene, k_episode = jax.random.split(jax.random.key(0))
+    scenarios = jax.vmap(lambda k: sample(k, loop.env.scenario))(jax.random.split(k_scene, 4))
+    keys = jax.random.split(k_episode, 4)
+    for name, devices in (("mesh", jax.devices()), ("single", jax.devices()[:1])):
+        episodes = make_rollout(loop, perceive, devices=devices)(keys, scenarios)
+        for path, leaf in jax.tree_util.tree_flatten_with_path(episodes)[0]:
+            out[f"rollout/{name}/" + jax.tree_util.keystr(path)] = np.asarray(leaf)
+    np.savez(sys.argv[1], **out)
+""")
+
+
+@pytest.fixture(scope="module")
+def results(tmp_path_factory) -> dict[str, np.ndarray]:
+    out = tmp_path_factory.mktemp("two_devices") / "results.npz"
+    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2", "JAX_PLATFORMS": "cpu"}
+    done = subprocess.run([sys.executable, "-c", SCRIPT, str(out), str(TINY)], env=env, cwd=ROOT,
+                          capture_output=True, text=True, timeout=TIMEOUT)
+    assert done.returncode == 0, done.stderr[-3000:]
+    with np.load(out) as data:
+        return {k: data[k] for k in data.files}
+
+
+def _part(results: dict[str, np.ndarray], prefix: str) -> dict[str, np.ndarray]:
+    return {k[len(prefix):]: v for k, v in results.items() if k.startswith(prefix)}
+
+
+@pytest.mark.slow
+def test_a_training_step_on_two_devices_is_the_one_device_step(results):
+    one, two = _part(results, "train/single/"), _part(results, "train/mesh/")
+    assert one["devices"].tolist() == [1, 1] and two["devices"].tolist() == [2, 2]  # batch split, state replicated
+    assert one.keys() == two.keys() and any(k.startswith("param/") for k in one)
+    for name in one:
+        if name.startswith("metric/"):
+            np.testing.assert_allclose(two[name], one[name], rtol=1e-4, atol=1e-6, err_msg=name)
+        elif name.startswith("param/"):
+            np.testing.assert_allclose(two[name], one[name], atol=1e-5, err_msg=name)
+
+
+@pytest.mark.slow
+def test_a_rollout_over_a_two_device_mesh_matches_one_device(results):
+    mesh, single = _part(results, "rollout/mesh/"), _part(results, "rollout/single/")
+    assert mesh.keys() == single.keys() and mesh[".status"].shape[0] == 4
+    for name in (".status", ".collided", ".reached"):
+        np.testing.assert_array_equal(mesh[name], single[name], err_msg=name)
+    for name in mesh:
+        np.testing.assert_allclose(mesh[name], single[name], atol=1e-5, rtol=1e-5, err_msg=name)
