@@ -13,6 +13,7 @@ import pytest
 from eval.__main__ import main
 from jaxav.config import load_config
 from jaxav.closed_loop import rollout, sweep
+from jaxav.closed_loop.perceive import make_perceive
 
 PNG = b"\x89PNG\r\n\x1a\n"
 
@@ -40,26 +41,37 @@ def test_closed_loop_main_job_writes_the_tables_and_figures_and_resumes(tmp_path
     # the tables are the same (a stopped run computes only the chunks whose file is missing).
     table = (tmp_path / "table.md").read_text()
     made = []
-    monkeypatch.setattr(rollout, "make_rollout", lambda *a: made.append(a))
+    monkeypatch.setattr(rollout.Rollout, "__call__", lambda self, *a: made.append(a))
     assert main(["--config", "configs/eval/tiny.py", "--out", str(tmp_path)]) == 0
     assert made == [] and (tmp_path / "table.md").read_text() == table
 
 
-def test_chunk_files_are_named_by_everything_their_episodes_depend_on():
+def test_chunk_files_are_named_by_the_computation_and_its_inputs():
     cfg = load_config("configs/eval/tiny.py")
-    loop = dataclasses.replace(cfg.loop, planner=cfg.planners[0])
     keys, scenarios = sweep.sample_set(cfg, 0)
-    name = sweep.chunk_path(loop, "t1", "pu_rrt", 0, keys, scenarios, "abc")
-    assert name == sweep.chunk_path(loop, "t1", "pu_rrt", 0, keys, scenarios, "abc")
+    name = sweep.chunk_path("t1", "pu_rrt", 0, keys, scenarios, "abc")
+    assert name == sweep.chunk_path("t1", "pu_rrt", 0, keys, scenarios, "abc")
     assert name.parent.name == "chunks" and name.name.startswith("t1-pu_rrt-000000-")
     other_keys = jax.random.split(jax.random.key(1), keys.shape[0])
     other_scenarios = scenarios.replace(ego_state=scenarios.ego_state.at[0, 0].add(0.1))
-    others = [sweep.chunk_path(loop, "t1", "pu_rrt", 0, other_keys, scenarios, "abc"),
-              sweep.chunk_path(loop, "t1", "pu_rrt", 0, keys, other_scenarios, "abc"),
-              sweep.chunk_path(dataclasses.replace(loop, planner=cfg.planners[1]), "t1", "pu_rrt", 0, keys, scenarios,
-                               "abc"),
-              sweep.chunk_path(loop, "t1", "pu_rrt", 0, keys, scenarios, "abd")]
-    assert len({p.name[len("t1-pu_rrt-000000-"):] for p in others + [name]}) == 5
+    others = [sweep.chunk_path("t1", "pu_rrt", 0, other_keys, scenarios, "abc"),
+              sweep.chunk_path("t1", "pu_rrt", 0, keys, other_scenarios, "abc"),
+              sweep.chunk_path("t1", "pu_rrt", 0, keys, scenarios, "abd")]
+    assert len({p.name[len("t1-pu_rrt-000000-"):] for p in others + [name]}) == 4
+
+
+def test_the_computation_of_a_chunk_changes_with_what_the_episodes_compute_only():
+    cfg = load_config("configs/eval/tiny.py")
+    keys, scenarios = jax.tree.map(lambda x: x[:cfg.chunk], sweep.sample_set(cfg, 0))
+    perceive = make_perceive(cfg.loop.perception)
+
+    def computation(planner):
+        return rollout.make_rollout(dataclasses.replace(cfg.loop, planner=planner), perceive).stablehlo(keys, scenarios)
+
+    first = computation(cfg.planners[0])
+    assert "loc(" not in first and "stablehlo." in first  # no source locations: comments and line numbers do not count
+    assert computation(dataclasses.replace(cfg.planners[0], name="renamed")) == first  # a label is not computation
+    assert computation(dataclasses.replace(cfg.planners[0], p_safe=0.9)) != first
 
 
 def test_closed_loop_main_job_reports_bad_input_in_one_line(tmp_path, capsys):
@@ -89,20 +101,6 @@ def test_scene_rejects_a_bad_override_with_a_usage_error(capsys):
         main(["scene", "--set", "num_lanes=1"])
     assert exit_info.value.code == 2
     assert "ScenarioConfig.num_lanes=1" in capsys.readouterr().err
-
-
-def test_inputs_digest_follows_the_model_file_the_perception_reads(tmp_path):
-    cfg = load_config("configs/eval/tiny.py")
-    surrogate = dataclasses.replace(cfg, loop=dataclasses.replace(
-        cfg.loop, perception=dataclasses.replace(cfg.loop.perception, mode="surrogate")))
-    (tmp_path / "surrogate.npz").write_bytes(b"one")
-    (tmp_path / "params.bin").write_bytes(b"not read by the surrogate")
-    first = sweep.inputs_digest(surrogate, tmp_path)
-    (tmp_path / "params.bin").write_bytes(b"changed")
-    assert sweep.inputs_digest(surrogate, tmp_path) == first
-    (tmp_path / "surrogate.npz").write_bytes(b"two")
-    assert sweep.inputs_digest(surrogate, tmp_path) != first
-    assert sweep.inputs_digest(cfg, None) not in {first, sweep.inputs_digest(surrogate, tmp_path)}  # ground truth
 
 
 def test_compare_puts_two_evaluations_side_by_side(tmp_path, capsys):

@@ -59,7 +59,7 @@ def _measure(loop: rollout.ClosedLoopConfig, perceive: rollout.Perceive, batch: 
     keys, scenarios = sweep.sample_set(sweep.EvalConfig(loop=loop, episodes=batch, chunk=batch, seed=seed), 0)
     run = rollout.make_rollout(loop, perceive)
     t0 = time.perf_counter()
-    compiled = jax.jit(run).lower(keys, scenarios).compile()
+    compiled = run.run.lower(keys, scenarios).compile()
     compile_s = time.perf_counter() - t0
     last = {}
 

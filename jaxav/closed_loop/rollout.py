@@ -352,14 +352,36 @@ def make_episode(cfg: ClosedLoopConfig, perceive: Perceive) -> Callable[[jax.Arr
     return episode
 
 
-def make_rollout(cfg: ClosedLoopConfig, perceive: Perceive, devices: list | None = None
-                 ) -> Callable[[jax.Array, Scenario], Episodes]:
-    """``rollout(keys [B], scenarios [B]) -> Episodes [B]``, jitted: groups of
-    ``cfg.group_size`` episodes vmapped, the groups one after another; with several
-    ``devices`` (default ``jax.devices()``) the batch, a multiple of ``len(devices) *
-    group_size``, is split over a mesh with one axis ``"batch"``. The scenarios are an
-    argument, not part of the compiled function: scenario sets of one shape share one
-    compilation."""
+@dataclasses.dataclass(frozen=True)
+class Rollout:
+    """``rollout(keys [B], scenarios [B]) -> Episodes [B]`` (``make_rollout``), and the
+    StableHLO of its computation."""
+
+    run: Callable[[jax.Array, Scenario], Episodes]  # jitted, over the devices
+    local: Callable[[jax.Array, Scenario], Episodes]  # jitted, the computation on one device
+    multiple: int  # the batch must be a multiple of devices x group_size
+
+    def __call__(self, keys: jax.Array, scenarios: Scenario) -> Episodes:
+        if keys.shape[0] % self.multiple:
+            raise ValueError(f"a batch of {keys.shape[0]} episodes is not a multiple of devices x group_size = "
+                             f"{self.multiple}")
+        return self.run(keys, scenarios)
+
+    def stablehlo(self, keys: jax.Array, scenarios: Scenario) -> str:
+        """The StableHLO text (no debug information) of the one-device computation for
+        arguments of the shapes of ``keys`` and ``scenarios``: what the episodes are a
+        function of besides those arguments, the perception's model and surrogate
+        included (they are constants of the computation). The same for any number of
+        devices, which give the same episodes."""
+        return self.local.lower(keys, scenarios).as_text(debug_info=False)
+
+
+def make_rollout(cfg: ClosedLoopConfig, perceive: Perceive, devices: list | None = None) -> Rollout:
+    """The jitted rollout of a batch: groups of ``cfg.group_size`` episodes vmapped, the
+    groups one after another; with several ``devices`` (default ``jax.devices()``) the
+    batch, a multiple of ``len(devices) * group_size``, is split over a mesh with one
+    axis ``"batch"``. The scenarios are an argument, not part of the compiled function:
+    scenario sets of one shape share one compilation."""
     episode = make_episode(cfg, perceive)
 
     def local(keys: jax.Array, scenarios: Scenario) -> Episodes:
@@ -370,18 +392,12 @@ def make_rollout(cfg: ClosedLoopConfig, perceive: Perceive, devices: list | None
         return jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), out)
 
     devices = jax.devices() if devices is None else devices
+    one_device = jax.jit(local)
     if len(devices) == 1:
-        run = jax.jit(local)
+        run = one_device
     else:
         mesh = Mesh(np.asarray(devices), ("batch",))
         batch = PartitionSpec("batch")
         # check_vma=False: the planner's loops start from constant (unvarying) carries.
         run = jax.jit(jax.shard_map(local, mesh=mesh, in_specs=(batch, batch), out_specs=batch, check_vma=False))
-    multiple = len(devices) * cfg.group_size
-
-    def rollout(keys: jax.Array, scenarios: Scenario) -> Episodes:
-        if keys.shape[0] % multiple:
-            raise ValueError(f"a batch of {keys.shape[0]} episodes is not a multiple of devices x group_size = {multiple}")
-        return run(keys, scenarios)
-
-    return rollout
+    return Rollout(run=run, local=one_device, multiple=len(devices) * cfg.group_size)

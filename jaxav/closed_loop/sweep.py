@@ -16,12 +16,13 @@ compilation).
 
 Every chunk of episodes is saved under ``out/chunks`` as it finishes
 (``rollout.save_episodes``, atomically), named by its set, run, start and a digest
-of everything its episodes depend on (``chunk_path``: the loop and planner, the
-chunk's episode keys and scenarios, the ``jaxav`` sources but the post-processing
-modules, and the model files the perception reads). A run that is stopped and started
-again with the same ``out`` loads the chunks it already has and computes only the rest
-(with their recorded wall time); a changed configuration, scenario, code or model
-never reuses a chunk, while a change of the metrics, tables or figures reuses them all.
+of what its episodes are a function of (``chunk_path``): the StableHLO of the
+rollout's computation (``Rollout.stablehlo``: the loop, the planner and the
+perception with its model or surrogate as constants) and the chunk's episode keys and
+scenarios. A run that is stopped and started again with the same ``out`` loads the
+chunks it already has and computes only the rest (with their recorded wall time):
+exactly a change of computation or of inputs invalidates a chunk; a comment, the
+metrics, the tables, the figures or the number of devices do not.
 """
 
 from __future__ import annotations
@@ -47,9 +48,6 @@ from jaxav.planning.config import PlannerConfig
 from jaxav.sim.scenario import Scenario, ScenarioConfig, sample
 
 POOLED = "all"  # the results "set" of each planner over the episodes of every set
-POST_PROCESSING = ("closed_loop/sweep.py", "closed_loop/outcomes.py", "closed_loop/figures.py", "closed_loop/replay.py",
-                   "sim/figures.py", "perception/figures.py", "planning/figures.py")
-# jaxav modules that only orchestrate runs or read finished episodes: outside a chunk's digest
 
 
 @dataclasses.dataclass(frozen=True)
@@ -121,32 +119,13 @@ def sample_set(cfg: EvalConfig, index: int) -> tuple[jax.Array, Scenario]:
     return fold(k_episode, ids), scenarios
 
 
-def inputs_digest(cfg: EvalConfig, model_dir: str | pathlib.Path | None) -> str:
-    """SHA-256 of the code and model files the episodes depend on: the ``jaxav``
-    sources but ``POST_PROCESSING``, and the files ``cfg.loop.perception.mode`` reads
-    (all of ``model_dir`` for the detector, its surrogate file for the surrogate, none
-    for ground truth)."""
-    package = pathlib.Path(__file__).resolve().parents[1]
-    sources = (p for p in sorted(package.rglob("*.py")) if p.relative_to(package).as_posix() not in POST_PROCESSING)
-    files = [(package, p) for p in sources]
-    mode = cfg.loop.perception.mode
-    if mode != "ground_truth":
-        root = pathlib.Path(model_dir)
-        model = sorted(p for p in root.rglob("*") if p.is_file()) if mode == "detector" else [root / surrogate_lib.FILE_NAME]
-        files += [(root, p) for p in model]
-    digest = hashlib.sha256()
-    for root, path in files:
-        digest.update(str(path.relative_to(root)).encode() + path.read_bytes())
-    return digest.hexdigest()
-
-
-def chunk_path(loop: rollout.ClosedLoopConfig, set_name: str, label: str, start: int, keys: jax.Array,
-               scenarios: Scenario, inputs: str) -> pathlib.Path:
+def chunk_path(set_name: str, label: str, start: int, keys: jax.Array, scenarios: Scenario,
+               computation: str) -> pathlib.Path:
     """``chunks/<set>-<label>-<start>-<digest>.npz``: the file of the chunk of episodes
-    ``start ...`` of run ``label`` on set ``set_name``, the digest over everything its
-    episodes depend on: the loop (with the planner), the chunk's episode keys and
-    scenarios, and ``inputs`` (``inputs_digest``)."""
-    digest = hashlib.sha256(json.dumps(checkpoint.config_to_dict(loop), sort_keys=True).encode() + inputs.encode())
+    ``start ...`` of run ``label`` on set ``set_name``, the digest over what its episodes
+    are a function of: the ``computation`` (``Rollout.stablehlo``) and the chunk's
+    episode keys and scenarios."""
+    digest = hashlib.sha256(computation.encode())
     for leaf in jax.tree.leaves((jax.random.key_data(keys), scenarios)):
         digest.update(np.ascontiguousarray(leaf).tobytes())
     return pathlib.Path("chunks") / f"{set_name}-{label}-{start:06d}-{digest.hexdigest()[:16]}.npz"
@@ -175,27 +154,28 @@ def run_sweep(cfg: EvalConfig, model_dir: str | pathlib.Path | None, out: str | 
     perceive = make_perceive(cfg.loop.perception, model=model, surrogate=surrogate)
     sets = [sample_set(cfg, i) for i in range(len(cfg.sets))]
     runs = _runs(cfg)
-    inputs = inputs_digest(cfg, model_dir)
     results: dict[str, dict[str, dict]] = {}
     figure_set = cfg.figure_set or cfg.sets[-1].name
     kept: dict[str, list] = {}  # planner -> (episodes, wall) of each set, for the pooled rows
     drawn: dict[str, rollout.Episodes] = {}  # the first episode of figure_set, per planner
     bar = tqdm(total=len(runs) * cfg.episodes, unit="episode", disable=not progress, desc="closed loop")
-    rollouts: dict[PlannerConfig, object] = {}
+    rollouts: dict[PlannerConfig, rollout.Rollout] = {}
     for label, planner, index in runs:
         loop = dataclasses.replace(cfg.loop, planner=planner)
         name = cfg.sets[index].name
+        if planner not in rollouts:
+            rollouts[planner] = rollout.make_rollout(loop, perceive)
+        run = rollouts[planner]
+        computation = run.stablehlo(*jax.tree.map(lambda x: x[:cfg.chunk], sets[index]))  # every chunk's shape
         chunks, wall = [], 0.0
         for c in range(0, cfg.episodes, cfg.chunk):
             part = jax.tree.map(lambda x: x[c:c + cfg.chunk], sets[index])
-            path = out / chunk_path(loop, name, label, c, *part, inputs)
+            path = out / chunk_path(name, label, c, *part, computation)
             if path.is_file():
                 ep, extra = rollout.load_episodes(path)
             else:
-                if planner not in rollouts:
-                    rollouts[planner] = rollout.make_rollout(loop, perceive)
                 start = time.perf_counter()
-                ep = jax.tree.map(np.asarray, rollouts[planner](*part))
+                ep = jax.tree.map(np.asarray, run(*part))
                 extra = {"wall_s": time.perf_counter() - start}
                 rollout.save_episodes(path, ep, **extra)
             chunks.append(ep)

@@ -107,10 +107,6 @@ def select_candidates(
     return ranked[pick], jnp.isfinite(ranked_score[pick]) & (jnp.arange(m) * stride < ranked.shape[0])
 
 
-def _start(tree: tree_lib.Tree, slots: jax.Array) -> dict:
-    return {name: getattr(tree, name)[slots] for name in ("state", "cov", "time", "risk_sum", "depth")}
-
-
 def _input_ok(problem: Problem) -> jax.Array:
     """``[]`` bool: every ego, goal and road value and every value of a valid obstacle
     is finite, and the goal lies on the road. (``problem.validate_problem`` says which
@@ -167,7 +163,7 @@ def grow_tree(
         # feasible prefixes, and the goal connections that reach the goal.
         sample = samples[jnp.minimum(it, cfg.max_iterations - 1)]
         slots, active = select_candidates(tree, sample, goal_nodes, cfg)
-        branch, connect, evaluated, live = extend(problem, obstacle_cov, keep, _start(tree, slots), sample,
+        branch, connect, evaluated, live = extend(problem, obstacle_cov, keep, tree_lib.start_nodes(tree, slots), sample,
                                                   active & running, cfg, batch_axis)
         end = tree_lib.end_slots(tree, branch)  # where each connection hangs from
         attached = (branch.length > 0) & (end < cfg.max_nodes)

@@ -26,7 +26,7 @@ from jaxav.geometry import wrap_angle
 from jaxav.planning import risk as risk_lib
 from jaxav.planning import stopping
 from jaxav.planning.config import PlannerConfig
-from jaxav.planning.tree import Branch
+from jaxav.planning.tree import Branch, StartNodes
 from jaxav.planning.types import Problem
 from jaxav.sim import dynamics
 
@@ -147,11 +147,10 @@ def _facing(state: jax.Array, target: jax.Array, cfg: PlannerConfig) -> jax.Arra
 
 
 def extend(
-    problem: Problem, obstacle_cov: jax.Array, keep: jax.Array, start: dict, sample: jax.Array, active: jax.Array,
+    problem: Problem, obstacle_cov: jax.Array, keep: jax.Array, start: StartNodes, sample: jax.Array, active: jax.Array,
     cfg: PlannerConfig, batch_axis: str | None = None,
 ) -> tuple[Branch, Branch, jax.Array, jax.Array]:
-    """Alg. 1, extension and connection: steers ``M`` lanes from the nodes ``start`` (a
-    dict of the tree fields ``state, cov, time, risk_sum, depth`` of ``M`` nodes) towards
+    """Alg. 1, extension and connection: steers ``M`` lanes from the nodes ``start`` towards
     ``sample [2]`` (lanes with ``active [M]`` False do nothing), then each lane steers
     from the end of its feasible prefix towards the goal, unless that prefix is empty,
     ends in the goal region or faces away from the goal. A phase stops at its first
@@ -182,7 +181,7 @@ def extend(
         return jax.lax.optimization_barrier((nxt, ncov, errors_now, r, feasible, at_goal, done))
 
     def advance(carry):
-        lanes, bufs, live = carry
+        lanes, records, live = carry
         running = lanes.phase != Lanes.STOPPED
         targets = jnp.where((lanes.phase == Lanes.TO_SAMPLE)[:, None], sample, goal)
         time, depth = lanes.time + cfg.dt, lanes.depth + 1
@@ -192,8 +191,10 @@ def extend(
         kept = running & feasible
         phase = jnp.minimum(lanes.phase, Lanes.TO_GOAL)
         slot = jnp.where(running, lanes.step, s_max)  # stopped lanes write nothing
-        record = jnp.concatenate([nxt, ncov.reshape(m, 9), jnp.stack([time, r, risk_sum, depth, at_goal], -1)], -1)
-        bufs = bufs.at[lane_ids, phase, slot].set(record, mode="drop")  # one scatter per step, not seven
+        step = {"state": nxt, "cov": ncov, "time": time, "risk": r, "risk_sum": risk_sum, "depth": depth,
+                "at_goal": at_goal}
+        records = records.replace(**{name: getattr(records, name).at[lane_ids, phase, slot].set(value, mode="drop")
+                                     for name, value in step.items()})
         in_phase = jax.nn.one_hot(phase, 2, dtype=bool) & kept[:, None]  # [M, 2]
 
         def where_kept(new, old):
@@ -215,24 +216,26 @@ def extend(
                                   where_kept(err, lanes.prev_errors)),
             length=length, end_at_goal=end_at_goal,
         )
-        return lanes, bufs, live + jnp.sum(lanes.phase != Lanes.STOPPED)
+        return lanes, records, live + jnp.sum(lanes.phase != Lanes.STOPPED)
 
     def in_flight(lanes):
         return jnp.any(lanes.phase != Lanes.STOPPED)
 
-    bufs = jnp.zeros((m, 2, s_max, 18))  # per step: state, cov, time, risk, risk_sum, depth, at_goal
+    # Both phases' steps of every lane: [M, 2 (extension, connection), S, ...]; length comes from the lanes.
+    records = Branch(state=jnp.zeros((m, 2, s_max, 4)), cov=jnp.zeros((m, 2, s_max, 3, 3)),
+                     time=jnp.zeros((m, 2, s_max)), risk=jnp.zeros((m, 2, s_max)), risk_sum=jnp.zeros((m, 2, s_max)),
+                     depth=jnp.zeros((m, 2, s_max), jnp.int32), at_goal=jnp.zeros((m, 2, s_max), bool),
+                     length=jnp.zeros((m, 2), jnp.int32))
     lanes = Lanes(
         phase=jnp.where(active, Lanes.TO_SAMPLE, Lanes.STOPPED).astype(jnp.int32), step=jnp.zeros(m, jnp.int32),
-        state=start["state"], cov=start["cov"], time=start["time"], risk_sum=start["risk_sum"], depth=start["depth"],
-        prev_errors=jax.vmap(tracking_errors, (0, None))(start["state"], sample),
+        state=start.state, cov=start.cov, time=start.time, risk_sum=start.risk_sum, depth=start.depth,
+        prev_errors=jax.vmap(tracking_errors, (0, None))(start.state, sample),
         length=jnp.zeros((m, 2), jnp.int32), end_at_goal=jnp.zeros((m, 2), bool),
     )
-    (lanes, bufs, live), steps = jax.lax.while_loop(
+    (lanes, records, live), steps = jax.lax.while_loop(
         lambda c: any_in_batch(in_flight(c[0][0]), batch_axis),
-        lambda c: (advance(c[0]), c[1] + in_flight(c[0][0])), ((lanes, bufs, jnp.sum(active)), 0))
-    branches = [Branch(state=bufs[:, p, :, :4], cov=bufs[:, p, :, 4:13].reshape(m, s_max, 3, 3),
-                       time=bufs[:, p, :, 13], risk=bufs[:, p, :, 14], risk_sum=bufs[:, p, :, 15],
-                       depth=bufs[:, p, :, 16].astype(jnp.int32), at_goal=bufs[:, p, :, 17] > 0.5,
-                       length=lanes.length[:, p]) for p in range(2)]
+        lambda c: (advance(c[0]), c[1] + in_flight(c[0][0])), ((lanes, records, jnp.sum(active)), 0))
+    records = records.replace(length=lanes.length)
+    branches = [jax.tree.map(lambda x, p=p: x[:, p], records) for p in range(2)]
     connect = branches[1].replace(length=jnp.where(lanes.end_at_goal[:, 1], lanes.length[:, 1], 0))
     return branches[0], connect, steps * m, live

@@ -77,6 +77,24 @@ class Branch:
     length: jax.Array  # [M] int32 feasible prefix
 
 
+@struct.dataclass
+class StartNodes:
+    """The ``M`` nodes that ``steer.extend`` grows its lanes from (Alg. 1: the nearest
+    nodes of a sample): the tree fields the extension reads."""
+
+    state: jax.Array  # [M, 4]
+    cov: jax.Array  # [M, 3, 3]
+    time: jax.Array  # [M] s since the root
+    risk_sum: jax.Array  # [M] risk summed over the path from the root
+    depth: jax.Array  # [M] int32
+
+
+def start_nodes(tree: Tree, slots: jax.Array) -> StartNodes:
+    """The nodes of the tree at ``slots [M]``."""
+    return StartNodes(state=tree.state[slots], cov=tree.cov[slots], time=tree.time[slots],
+                      risk_sum=tree.risk_sum[slots], depth=tree.depth[slots])
+
+
 def end_slots(tree: Tree, branch: Branch) -> jax.Array:
     """``[M]``: the slot that ``insert`` will give the last step of each branch (valid
     where ``length > 0`` and below the capacity)."""

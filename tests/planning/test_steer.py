@@ -10,6 +10,7 @@ import numpy as np
 from jaxav.planning import PlannerConfig, risk
 from jaxav.planning.pu_rrt import fast_atan2
 from jaxav.planning.steer import control, extend, step_with_covariance, tracking_errors
+from jaxav.planning.tree import StartNodes
 from jaxav.sim import dynamics
 from tests.planning.conftest import make_problem
 
@@ -59,8 +60,8 @@ def run_extend(problem, targets_or_sample, active, cfg=CFG):
     m = active.shape[0]
     keep = risk.kept_obstacles(problem.obstacles, cfg)
     s_j = risk.obstacle_covariance(problem.obstacles, cfg)
-    start = {"state": jnp.broadcast_to(problem.ego_state, (m, 4)), "cov": jnp.broadcast_to(problem.ego_cov, (m, 3, 3)),
-             "time": jnp.zeros(m), "risk_sum": jnp.zeros(m), "depth": jnp.zeros(m, jnp.int32)}
+    start = StartNodes(state=jnp.broadcast_to(problem.ego_state, (m, 4)), cov=jnp.broadcast_to(problem.ego_cov, (m, 3, 3)),
+                       time=jnp.zeros(m), risk_sum=jnp.zeros(m), depth=jnp.zeros(m, jnp.int32))
     return jax.jit(lambda: extend(problem, s_j, keep, start, targets_or_sample, active, cfg))()
 
 
