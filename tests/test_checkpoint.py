@@ -111,6 +111,7 @@ def test_restoring_into_another_structure_names_the_path_and_the_entry(tmp_path)
     mngr.close()
 
 
+@pytest.mark.slow
 def test_save_model_load_model_gives_identical_predictions(tmp_path):
     cfg = load_config(TINY)
     model = _random_model(cfg, 3)

@@ -29,6 +29,7 @@ def model_dir(tmp_path_factory) -> pathlib.Path:
     return path
 
 
+@pytest.mark.slow
 def test_detector_evaluation_writes_metrics_figure_surrogate_and_kitti_check(model_dir, tmp_path, capsys):
     kitti_dir = tmp_path / "kitti"
     generate.generate(kitti_dir, 2, seed=3, config=train_config.load(TINY).data.sim, progress=False)

@@ -18,6 +18,7 @@ from jaxav.closed_loop.perceive import make_perceive
 PNG = b"\x89PNG\r\n\x1a\n"
 
 
+@pytest.mark.slow
 def test_closed_loop_main_job_writes_the_tables_and_figures_and_resumes(tmp_path, capsys, monkeypatch):
     assert main(["--config", "configs/eval/tiny.py", "--out", str(tmp_path)]) == 0
     out = capsys.readouterr().out

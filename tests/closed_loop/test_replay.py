@@ -5,6 +5,7 @@ import dataclasses
 
 import jax
 import numpy as np
+import pytest
 from PIL import Image
 
 from jaxav.config import load_config
@@ -18,6 +19,7 @@ PLANNER = dataclasses.replace(load_config("configs/planner/pu_rrt.py"), max_iter
                               max_path_len=96)
 
 
+@pytest.mark.slow
 def test_replay_reproduces_the_episode_and_draws_it(tmp_path):
     cfg = cl.ClosedLoopConfig(env=env.EnvConfig(max_steps=15), planner=PLANNER,
                               perception=PerceptionConfig(mode="ground_truth"))

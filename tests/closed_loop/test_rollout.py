@@ -55,6 +55,7 @@ def _check_episodes(ep: cl.Episodes, cfg: cl.ClosedLoopConfig):
     assert planned[:, 0].all() and np.all(np.asarray(ep.status)[planned] <= PlanResult.INVALID_INPUT)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("planner", PLANNERS, ids=lambda p: p.name)
 def test_surrogate_closed_loop_runs_each_planner(planner, scenes, surrogate):
     cfg = cl.ClosedLoopConfig(env=ENV, planner=planner, perception=PerceptionConfig(mode="surrogate"))
@@ -64,6 +65,7 @@ def test_surrogate_closed_loop_runs_each_planner(planner, scenes, surrogate):
     assert 0.0 <= summary["succ_3"]["value"] <= summary["succ_2"]["value"] <= summary["succ_1"]["value"] <= 1.0
 
 
+@pytest.mark.slow
 def test_detector_closed_loop_runs(scenes):
     model_cfg = load_config("configs/detector/tiny.py")
     model = init_model(model_cfg, jax.random.key(0))

@@ -10,6 +10,7 @@ import pathlib
 
 import jax
 import numpy as np
+import pytest
 
 from jaxav.config import load_config
 from jaxav.closed_loop import rollout as cl
@@ -23,6 +24,7 @@ ROOT = pathlib.Path(__file__).parents[2]
 EPISODES = 24
 
 
+@pytest.mark.slow
 def test_executed_collision_rate_stays_within_the_bound():
     dense = load_config(ROOT / "configs/eval/default.py").sets[2].scenario  # t3
     planner = dataclasses.replace(load_config(ROOT / "configs/planner/pu_rrt.py"), max_iterations=100, max_nodes=2500)

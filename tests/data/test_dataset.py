@@ -5,7 +5,6 @@ simulated and generated-directory sources giving the same examples."""
 
 import dataclasses
 import math
-import pathlib
 import shutil
 
 import jax
@@ -18,7 +17,6 @@ from jaxav.data import generate, kitti
 from jaxav.sim import lidar
 from jaxav.sim import scenario as scenario_lib
 
-KITTI_ROOT = pathlib.Path(__file__).resolve().parents[2].parent / "shared" / "data" / "kitti" / "training"
 SIM = generate.GenerateConfig(scenario_lib.ScenarioConfig(), lidar.LidarConfig.hdl64(channels=16, columns=256))
 SMALL = ds.DataConfig(sim=SIM, sim_frames=20, num_points=512, max_boxes=8)
 FIELDS = {
@@ -314,13 +312,6 @@ def test_eval_batches_cover_the_split_once(synthetic_source):
 
 
 # ----------------------------------------------------------------------------- sources
-
-
-@pytest.fixture(scope="module")
-def kitti_root():
-    if not (KITTI_ROOT / "velodyne").is_dir():
-        pytest.skip(f"no KITTI data at {KITTI_ROOT}")
-    return KITTI_ROOT
 
 
 def test_real_kitti_frames_match_load_frame(kitti_root):

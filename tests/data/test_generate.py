@@ -3,7 +3,6 @@ keys, reruns resume without touching finished frames, and frames depend only on 
 and their index."""
 
 import os
-import pathlib
 import shutil
 
 import jax
@@ -16,7 +15,6 @@ from jaxav.sim import scenario as scenario_lib
 
 SMALL = ("lidar.channels=16", "lidar.columns=256")  # a coarse LiDAR keeps the test fast
 NUM_FRAMES = 3
-KITTI_ROOT = pathlib.Path(__file__).resolve().parents[2].parent / "shared" / "data" / "kitti" / "training"
 
 
 @pytest.fixture(scope="module")
@@ -79,11 +77,8 @@ def test_frames_match_simulator(dataset, config, index):
     assert not np.any(seen & behind)
 
 
-def test_calibration_is_kitti_frame_0():
-    path = KITTI_ROOT / "calib" / "000000.txt"
-    if not path.is_file():
-        pytest.skip(f"no KITTI data at {KITTI_ROOT}")
-    calib = kitti.read_calib(path)
+def test_calibration_is_kitti_frame_0(kitti_root):
+    calib = kitti.read_calib(kitti_root / "calib" / "000000.txt")
     for key in kitti.CALIB_SHAPES:
         np.testing.assert_array_equal(getattr(generate.KITTI_CALIB, key), getattr(calib, key))
 

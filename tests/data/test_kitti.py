@@ -3,22 +3,18 @@ against an independent hand parse, camera <-> LiDAR conversions, write/read roun
 trips, and a clear error for every kind of bad file."""
 
 import dataclasses
-import pathlib
 
 import numpy as np
 import pytest
 
 from jaxav.data import kitti
 
-KITTI_ROOT = pathlib.Path(__file__).resolve().parents[2].parent / "shared" / "data" / "kitti" / "training"
 FRAMES = ["000000", "000001", "000002"]
 
 
 @pytest.fixture(scope="module")
-def root():
-    if not (KITTI_ROOT / "velodyne").is_dir():
-        pytest.skip(f"no KITTI data at {KITTI_ROOT}")
-    return KITTI_ROOT
+def root(kitti_root):
+    return kitti_root
 
 
 def _hand_calib(path):

@@ -70,6 +70,7 @@ def _batch(cfg: DetectorConfig) -> tuple[jax.Array, jax.Array, jax.Array, jax.Ar
     return jnp.asarray(points), jnp.ones(points.shape[:2], bool), jnp.asarray(gt), jnp.asarray(gt_valid)
 
 
+@pytest.mark.slow
 def test_untrained_model_predicts_with_uncertainty_in_one_call():
     """The invariants of ``predict`` on the detections of an untrained model."""
     cfg = load_config(CONFIGS / "tiny.py")
@@ -91,6 +92,7 @@ def test_untrained_model_predicts_with_uncertainty_in_one_call():
     assert not np.allclose(other.epistemic[ok], det.epistemic[ok])
 
 
+@pytest.mark.slow
 def test_tiny_model_overfits_two_frames():
     cfg = load_config(CONFIGS / "tiny.py")
     points, valid, gt_boxes, gt_valid = _batch(cfg)

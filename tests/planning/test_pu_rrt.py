@@ -106,6 +106,7 @@ def test_same_key_same_path_and_another_key_another_tree(plan, lane_change):
     assert not np.array_equal(np.asarray(a.tree.state), np.asarray(c.tree.state))
 
 
+@pytest.mark.slow
 def test_vmap_and_batch_planners_equal_one_at_a_time(plan):
     problems = [make_problem(LANE_CHANGE), make_problem(LANE_CHANGE[:2], goal=(35.0, 9.0)), make_problem(()),
                 make_problem(((4.0, 1, 0.0),))]

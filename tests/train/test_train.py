@@ -56,6 +56,7 @@ def uninterrupted(tmp_path_factory):
     return workdir
 
 
+@pytest.mark.slow
 def test_tiny_config_trains_end_to_end(uninterrupted):
     cfg = train_config.load(TINY, KEEP)
     workdir = uninterrupted
@@ -84,6 +85,7 @@ def test_tiny_config_trains_end_to_end(uninterrupted):
     assert meta["stream_position"] == 8 * cfg.batch_size and meta["phase"] == "aleatoric"
 
 
+@pytest.mark.slow
 def test_a_run_resumed_mid_phase_ends_where_the_uninterrupted_run_ends(uninterrupted, tmp_path):
     """Everything after step 2 removed (mid ``rpn``: the optimiser state comes back from
     the checkpoint), then the same call again."""
@@ -97,6 +99,7 @@ def test_a_run_resumed_mid_phase_ends_where_the_uninterrupted_run_ends(uninterru
     _assert_same_run(workdir, uninterrupted)
 
 
+@pytest.mark.slow
 def test_killed_command_line_run_resumes_to_the_uninterrupted_result(uninterrupted, tmp_path):
     workdir = tmp_path / "killed"
     log = (tmp_path / "killed.log").open("w")
@@ -119,6 +122,7 @@ def test_killed_command_line_run_resumes_to_the_uninterrupted_result(uninterrupt
     assert sorted(int(p.name) for p in (workdir / "checkpoints").iterdir()) == [4, 6, 8]  # the newest 3
 
 
+@pytest.mark.slow
 def test_resuming_under_another_configuration_is_an_error(uninterrupted):
     cfg = train_config.load(TINY, ["model.rcnn.aleatoric_fc=8"])
     with pytest.raises(checkpoint.CheckpointError, match=r"checkpoints/8: the checkpoint does not match the config"):
