@@ -1,5 +1,5 @@
 """What the whole suite shares: the real KITTI frames (skipped where ``../shared`` is
-absent), the ``slow`` marker, and one JAX compilation cache for the run.
+absent), hand-made scenes, the ``slow`` marker, and one JAX compilation cache for the run.
 
 The cache: tests compile the same programs more than once (a model saved and loaded,
 the same rollout in a test and in the subprocess of another); XLA's persistent cache
@@ -16,6 +16,7 @@ import shutil
 import tempfile
 
 import jax
+import jax.numpy as jnp
 import pytest
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -37,6 +38,29 @@ def pytest_configure(config):
 def pytest_unconfigure(config):
     if hasattr(config, "jaxav_cache"):
         shutil.rmtree(config.jaxav_cache, ignore_errors=True)
+
+
+@pytest.fixture(scope="session")
+def scene_with():
+    """``scene_with(vehicle_boxes [n, 7] = (), speeds [n] = (), ego [4] = (0, 5.4, 0, 8))``:
+    the scenario of key 0 of a 4-lane road without traffic, then ``n`` vehicles at rest
+    in their lanes or driving at ``speeds`` (their desired speed), in the first slots,
+    and the ego at ``ego``."""
+    from jaxav.sim.scenario import ScenarioConfig, sample
+
+    base = sample(jax.random.key(0), ScenarioConfig(num_vehicles=(0, 0)))
+
+    def make(vehicle_boxes=(), speeds=(), ego=(0.0, 5.4, 0.0, 8.0)):
+        v = base.vehicles
+        n = len(vehicle_boxes)
+        boxes = v.boxes.at[:n].set(jnp.asarray(vehicle_boxes, jnp.float32).reshape(n, 7)) if n else v.boxes
+        speed = v.speed.at[:n].set(jnp.asarray(speeds, jnp.float32)) if n else v.speed
+        lane_y = v.lane_y.at[:n].set(boxes[:n, 1]) if n else v.lane_y
+        vehicles = v.replace(boxes=boxes, valid=jnp.arange(v.valid.shape[0]) < n, speed=speed, desired_speed=speed,
+                             lane_y=lane_y, stopped=jnp.zeros_like(v.stopped))
+        return base.replace(vehicles=vehicles, ego_state=jnp.asarray(ego, jnp.float32))
+
+    return make
 
 
 @pytest.fixture(scope="session")

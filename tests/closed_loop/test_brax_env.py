@@ -8,22 +8,9 @@ from brax.envs.wrappers import training
 
 from jaxav.closed_loop import brax_env
 from jaxav.sim import env
-from jaxav.sim.scenario import ScenarioConfig, sample
+from jaxav.sim.scenario import ScenarioConfig
 
 CFG = env.EnvConfig(scenario=ScenarioConfig(num_vehicles=(0, 0)), max_steps=20)
-
-
-def _scene(vehicle_boxes, speeds, ego):
-    """A scenario without traffic, then ``vehicle_boxes [n, 7]`` at ``speeds [n]`` in
-    the first slots and the ego at ``ego [4]``."""
-    sc = sample(jax.random.key(0), CFG.scenario)
-    v = sc.vehicles
-    n = len(vehicle_boxes)
-    boxes = v.boxes.at[:n].set(jnp.asarray(vehicle_boxes, jnp.float32))
-    speed = v.speed.at[:n].set(jnp.asarray(speeds, jnp.float32))
-    vehicles = v.replace(boxes=boxes, speed=speed, desired_speed=speed, lane_y=v.lane_y.at[:n].set(boxes[:n, 1]),
-                         valid=jnp.arange(v.valid.shape[0]) < n, stopped=jnp.zeros_like(v.stopped))
-    return sc.replace(vehicles=vehicles, ego_state=jnp.asarray(ego, jnp.float32))
 
 
 def test_reset_and_step_shapes_under_jit():
@@ -56,10 +43,10 @@ def test_brax_training_wrappers_drive_four_envs():
     assert np.all(done[steps == 8] == 1.0) and np.any(steps == 8)  # truncated at the episode length
 
 
-def test_collision_gives_the_penalty_and_ends_the_episode():
+def test_collision_gives_the_penalty_and_ends_the_episode(scene_with):
     driving = brax_env.DrivingEnv(CFG)
     car = [6.0, 5.4, 0.78, 4.0, 1.7, 1.56, 0.0]  # 6 m ahead, same lane, at rest
-    state = driving.from_env_state(env.init(_scene([car], [0.0], (0.0, 5.4, 0.0, 8.0)), jax.random.key(1), CFG))
+    state = driving.from_env_state(env.init(scene_with([car], [0.0], (0.0, 5.4, 0.0, 8.0)), jax.random.key(1), CFG))
     step = jax.jit(driving.step)
     for _ in range(10):
         nxt = step(state, jnp.zeros(2))
@@ -74,7 +61,7 @@ def test_collision_gives_the_penalty_and_ends_the_episode():
     assert after.reward == 0.0 and after.done == 1.0  # a done episode stays put
 
 
-def test_observation_of_a_hand_made_scene_matches_numpy():
+def test_observation_of_a_hand_made_scene_matches_numpy(scene_with):
     cars = np.array([
         [30.0, 9.0, 0.78, 4.0, 1.7, 1.56, 0.1],
         [14.0, 2.0, 0.78, 4.2, 1.8, 1.56, -0.2],
@@ -82,7 +69,7 @@ def test_observation_of_a_hand_made_scene_matches_numpy():
     ], np.float32)
     speeds = np.array([9.0, 0.0, 11.0], np.float32)
     ego = np.array([10.0, 5.0, 0.3, 7.0], np.float32)
-    sc = _scene(cars, speeds, ego)
+    sc = scene_with(cars, speeds, ego)
     goal = np.asarray(sc.goal)
 
     def local(xy, yaw):
