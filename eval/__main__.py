@@ -93,8 +93,7 @@ def compare(argv: list[str]) -> int:
 def scene(argv: list[str]) -> int:
     import matplotlib.pyplot as plt
 
-    from jaxav.sim import figures
-    from jaxav.sim import lidar
+    from jaxav.sim import figures, lidar
     from jaxav.sim.scenario import sample
 
     parser = argparse.ArgumentParser(prog="python -m eval scene", description="One scene and its LiDAR scan as PNG.")

@@ -157,8 +157,8 @@ def test_load_model_errors_name_the_path_and_the_problem(tmp_path):
 def test_an_evaluation_config_round_trips_through_its_json_dict():
     """Tuples of dataclasses (planners, scenario sets) come back as such (replays read
     an evaluation's results.json)."""
-    from jaxav.config import load_config
     from jaxav.closed_loop.sweep import EvalConfig
+    from jaxav.config import load_config
 
     cfg = load_config("configs/eval/sweep.py")
     assert checkpoint.config_from_dict(EvalConfig, json.loads(json.dumps(checkpoint.config_to_dict(cfg)))) == cfg

@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 
 from eval.__main__ import main
-from jaxav.config import load_config
 from jaxav.closed_loop import rollout, sweep
 from jaxav.closed_loop.perceive import make_perceive
+from jaxav.config import load_config
 
 PNG = b"\x89PNG\r\n\x1a\n"
 

@@ -22,8 +22,7 @@ from typing import Any
 import jax
 import numpy as np
 import optax
-from flax import nnx
-from flax import struct
+from flax import nnx, struct
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from jaxav.data.dataset import Batch

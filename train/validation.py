@@ -10,8 +10,8 @@ import jax
 
 from jaxav.data import dataset
 from jaxav.perception import metrics
-from jaxav.perception.scoring import FirstFrames, match_source
 from jaxav.perception.model import PointRCNN
+from jaxav.perception.scoring import FirstFrames, match_source
 
 __all__ = ["FirstFrames", "evaluate"]
 

@@ -6,10 +6,10 @@ a 2-core CPU since every node's stop check and the 0.5 s replanning (README)."""
 import dataclasses
 import pathlib
 
-from jaxav.config import load_config
-from jaxav.closed_loop.rollout import ClosedLoopConfig
 from jaxav.closed_loop.perceive import PerceptionConfig
+from jaxav.closed_loop.rollout import ClosedLoopConfig
 from jaxav.closed_loop.sweep import EvalConfig, ScenarioSet
+from jaxav.config import load_config
 from jaxav.sim.scenario import ScenarioConfig
 
 PLANNER_DIR = pathlib.Path(__file__).resolve().parents[1] / "planner"

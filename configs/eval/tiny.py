@@ -5,9 +5,9 @@ one-point p_safe sweep."""
 import dataclasses
 import pathlib
 
-from jaxav.config import load_config
-from jaxav.closed_loop.rollout import ClosedLoopConfig
 from jaxav.closed_loop.perceive import PerceptionConfig
+from jaxav.closed_loop.rollout import ClosedLoopConfig
+from jaxav.config import load_config
 from jaxav.sim.env import EnvConfig
 
 CONFIGS = pathlib.Path(__file__).resolve().parents[1]

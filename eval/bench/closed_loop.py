@@ -24,9 +24,9 @@ import jax
 import numpy as np
 
 from eval.bench.common import time_call
-from jaxav.config import load_config
 from jaxav.closed_loop import rollout, sweep
 from jaxav.closed_loop.perceive import PerceptionConfig, make_perceive
+from jaxav.config import load_config
 from jaxav.perception import surrogate as surrogate_lib
 from jaxav.planning.config import PlannerConfig
 

@@ -2,9 +2,9 @@
 (Alg. 2) in parallel, and the paper's Table I metrics with the Monte Carlo collision
 rate. Figures: ``jaxav.closed_loop.figures`` (imports matplotlib)."""
 
-from jaxav.closed_loop.rollout import ClosedLoopConfig, Episodes, make_episode, make_rollout, track
 from jaxav.closed_loop.outcomes import format_table, summarize, wilson_interval
 from jaxav.closed_loop.perceive import PerceptionConfig, belief_from_detections, make_perceive, select_points
+from jaxav.closed_loop.rollout import ClosedLoopConfig, Episodes, make_episode, make_rollout, track
 from jaxav.closed_loop.sweep import EvalConfig, ScenarioSet, run_sweep
 
 __all__ = [

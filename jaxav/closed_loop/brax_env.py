@@ -27,8 +27,8 @@ import jax
 import jax.numpy as jnp
 from brax.envs.base import Env, State
 
-from jaxav.geometry import transform_poses
 from jaxav.datatypes import belief_from_boxes
+from jaxav.geometry import transform_poses
 from jaxav.sim import env
 from jaxav.sim.scenario import Scenario
 

@@ -41,17 +41,17 @@ import numpy as np
 from flax import struct
 from jax.sharding import Mesh, PartitionSpec
 
-from jaxav.config import check_fields
 from jaxav import geometry
+from jaxav.closed_loop.perceive import PerceptionConfig
+from jaxav.config import check_fields
 from jaxav.datatypes import ObstacleBelief, Road
 from jaxav.planning import risk as risk_lib
 from jaxav.planning.config import PlannerConfig
 from jaxav.planning.problem import problem_with_beliefs
 from jaxav.planning.pu_rrt import make_replanner
 from jaxav.planning.steer import tracking_errors
-from jaxav.planning.types import Path, PlanResult
-from jaxav.closed_loop.perceive import PerceptionConfig
 from jaxav.planning.stopping import stop_control
+from jaxav.planning.types import Path, PlanResult
 from jaxav.sim import dynamics, env, escape
 from jaxav.sim.escape import EscapeConfig
 from jaxav.sim.scenario import Scenario

@@ -40,9 +40,9 @@ import numpy as np
 from tqdm import tqdm
 
 from jaxav import checkpoint
-from jaxav.config import ConfigError, check_fields
 from jaxav.closed_loop import outcomes, rollout
 from jaxav.closed_loop.perceive import make_perceive
+from jaxav.config import ConfigError, check_fields
 from jaxav.perception import surrogate as surrogate_lib
 from jaxav.planning.config import PlannerConfig
 from jaxav.sim.scenario import Scenario, ScenarioConfig, sample

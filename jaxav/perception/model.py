@@ -12,8 +12,7 @@ import dataclasses
 
 import jax
 import jax.numpy as jnp
-from flax import nnx
-from flax import struct
+from flax import nnx, struct
 
 from jaxav import geometry
 from jaxav.perception import rcnn as rcnn_lib

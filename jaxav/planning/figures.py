@@ -5,7 +5,6 @@ position-uncertainty ellipses (matplotlib, Agg backend; import this module only 
 
 from __future__ import annotations
 
-
 import matplotlib
 
 matplotlib.use("Agg")

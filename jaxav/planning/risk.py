@@ -41,9 +41,9 @@ import jax
 import jax.numpy as jnp
 from jax.scipy.special import erf
 
+from jaxav.datatypes import ObstacleBelief
 from jaxav.geometry import rotation_2d
 from jaxav.planning.config import PlannerConfig
-from jaxav.datatypes import ObstacleBelief
 
 _MIN_VARIANCE = 1e-12  # m^2, keeps the erf argument finite without any uncertainty
 

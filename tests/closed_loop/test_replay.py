@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from jaxav.config import load_config
-from jaxav.closed_loop import rollout as cl
 from jaxav.closed_loop import replay as R
+from jaxav.closed_loop import rollout as cl
 from jaxav.closed_loop.perceive import PerceptionConfig, make_perceive
+from jaxav.config import load_config
 from jaxav.sim import env
 from jaxav.sim.scenario import ScenarioConfig, sample
 

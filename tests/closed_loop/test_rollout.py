@@ -10,11 +10,16 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from jaxav.config import load_config
-from jaxav.closed_loop import rollout as cl
 from jaxav.closed_loop import outcomes as M
-from jaxav.closed_loop.perceive import (PerceptionConfig, belief_from_detections, make_perceive, select_points,
-                                        view_points)
+from jaxav.closed_loop import rollout as cl
+from jaxav.closed_loop.perceive import (
+    PerceptionConfig,
+    belief_from_detections,
+    make_perceive,
+    select_points,
+    view_points,
+)
+from jaxav.config import load_config
 from jaxav.perception import surrogate as S
 from jaxav.perception.metrics import FrameDetections
 from jaxav.perception.model import init_model

@@ -12,10 +12,10 @@ import jax
 import numpy as np
 import pytest
 
-from jaxav.config import load_config
-from jaxav.closed_loop import rollout as cl
 from jaxav.closed_loop import outcomes as M
+from jaxav.closed_loop import rollout as cl
 from jaxav.closed_loop.perceive import PerceptionConfig, make_perceive
+from jaxav.config import load_config
 from jaxav.perception import surrogate as S
 from jaxav.sim import env
 from jaxav.sim.scenario import sample

@@ -1,11 +1,10 @@
 """The Fig. 3/7-style figure of a tree and its selected path is written as a PNG."""
 
 import jax
+import matplotlib.pyplot as plt
 import numpy as np
 
 from jaxav.planning import PlannerConfig, make_planner
-import matplotlib.pyplot as plt
-
 from jaxav.planning.figures import obstacle_ellipse_axes, plot_plan
 from jaxav.sim.figures import save_figure
 from tests.planning.conftest import LANE_CHANGE, make_problem

@@ -13,7 +13,15 @@ import pytest
 from jaxav.config import load_config
 from jaxav.geometry import bev_boxes_overlap
 from jaxav.planning import (
-    Path, PlannerConfig, PlanResult, ProblemError, make_batch_planner, make_planner, make_replanner, risk, stopping,
+    Path,
+    PlannerConfig,
+    PlanResult,
+    ProblemError,
+    make_batch_planner,
+    make_planner,
+    make_replanner,
+    risk,
+    stopping,
     validate_problem,
 )
 from jaxav.planning.baseline import BaselinePlanner

@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 from scipy.special import erf
 
+from jaxav.datatypes import ObstacleBelief, Road
 from jaxav.geometry import bev_boxes_overlap, box_corners_bev
 from jaxav.planning import PlannerConfig, risk
-from jaxav.datatypes import ObstacleBelief, Road
 
 CFG = PlannerConfig()
 EGO_HALF = np.array([2.25, 0.9])
