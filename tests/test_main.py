@@ -50,15 +50,16 @@ def test_closed_loop_main_job_writes_the_tables_and_figures_and_resumes(tmp_path
 def test_chunk_files_are_named_by_the_computation_and_its_inputs():
     cfg = load_config("configs/eval/tiny.py")
     keys, scenarios = sweep.sample_set(cfg, 0)
-    name = sweep.chunk_path("t1", "pu_rrt", 0, keys, scenarios, "abc")
-    assert name == sweep.chunk_path("t1", "pu_rrt", 0, keys, scenarios, "abc")
+    name = sweep.chunk_path("t1", "pu_rrt", 0, keys, scenarios, 0.99, "abc")
+    assert name == sweep.chunk_path("t1", "pu_rrt", 0, keys, scenarios, 0.99, "abc")
     assert name.parent.name == "chunks" and name.name.startswith("t1-pu_rrt-000000-")
     other_keys = jax.random.split(jax.random.key(1), keys.shape[0])
     other_scenarios = scenarios.replace(ego_state=scenarios.ego_state.at[0, 0].add(0.1))
-    others = [sweep.chunk_path("t1", "pu_rrt", 0, other_keys, scenarios, "abc"),
-              sweep.chunk_path("t1", "pu_rrt", 0, keys, other_scenarios, "abc"),
-              sweep.chunk_path("t1", "pu_rrt", 0, keys, scenarios, "abd")]
-    assert len({p.name[len("t1-pu_rrt-000000-"):] for p in others + [name]}) == 4
+    others = [sweep.chunk_path("t1", "pu_rrt", 0, other_keys, scenarios, 0.99, "abc"),
+              sweep.chunk_path("t1", "pu_rrt", 0, keys, other_scenarios, 0.99, "abc"),
+              sweep.chunk_path("t1", "pu_rrt", 0, keys, scenarios, 0.9, "abc"),
+              sweep.chunk_path("t1", "pu_rrt", 0, keys, scenarios, 0.99, "abd")]
+    assert len({p.name[len("t1-pu_rrt-000000-"):] for p in others + [name]}) == 5
 
 
 def test_the_computation_of_a_chunk_changes_with_what_the_episodes_compute_only():
@@ -72,7 +73,8 @@ def test_the_computation_of_a_chunk_changes_with_what_the_episodes_compute_only(
     first = computation(cfg.planners[0])
     assert "loc(" not in first and "stablehlo." in first  # no source locations: comments and line numbers do not count
     assert computation(dataclasses.replace(cfg.planners[0], name="renamed")) == first  # a label is not computation
-    assert computation(dataclasses.replace(cfg.planners[0], p_safe=0.9)) != first
+    assert computation(dataclasses.replace(cfg.planners[0], p_safe=0.9)) == first  # p_safe is an argument
+    assert computation(dataclasses.replace(cfg.planners[0], max_iterations=7)) != first
 
 
 def test_closed_loop_main_job_reports_bad_input_in_one_line(tmp_path, capsys):

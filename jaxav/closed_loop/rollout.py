@@ -264,9 +264,11 @@ def plan_keys(key: jax.Array, cfg: ClosedLoopConfig) -> jax.Array:
     return jax.vmap(lambda k: perceive_and_plan_keys(k)[1])(episode_keys(key, cfg)[1])
 
 
-def make_episode(cfg: ClosedLoopConfig, perceive: Perceive) -> Callable[[jax.Array, Scenario], Episodes]:
-    """``episode(key, scenario) -> Episodes``: one episode from ``scenario`` (module
-    docstring), its motion noise, perception and planning keyed by ``key``."""
+def make_episode(cfg: ClosedLoopConfig, perceive: Perceive) -> Callable[[jax.Array, Scenario, jax.Array], Episodes]:
+    """``episode(key, scenario, p_safe) -> Episodes``: one episode from ``scenario``
+    (module docstring), its motion noise, perception and planning keyed by ``key``,
+    planned with the chance bound ``1 - p_safe`` (``[]``, an argument: one compiled
+    episode serves every p_safe; ``cfg.planner.p_safe`` is not read)."""
     replan = make_replanner(cfg.planner)
     steps = cfg.replan_every
 
@@ -289,13 +291,14 @@ def make_episode(cfg: ClosedLoopConfig, perceive: Perceive) -> Callable[[jax.Arr
         (state, _), rows = jax.lax.scan(one, (state, errors), jnp.arange(steps))
         return state, rows
 
-    def cycle(carry, key):
+    def cycle(carry, key, p_safe):
         state, previous = carry
         k_perceive, k_plan = perceive_and_plan_keys(key)
 
         def active(state, previous):
             belief = perceive(k_perceive, state.scenario)
-            result = replan(k_plan, problem_with_beliefs(state.scenario, cfg.planner, belief), previous)
+            problem = problem_with_beliefs(state.scenario, cfg.planner, belief).replace(risk_bound=1.0 - p_safe)
+            result = replan(k_plan, problem, previous)
             # A path that misses the goal is driven at its planned speeds when every node of it
             # can stop safely (stop_check), else brought to rest at its end.
             stop_at_end = (result.status != PlanResult.REACHED) & (not cfg.planner.stop_check)
@@ -314,11 +317,12 @@ def make_episode(cfg: ClosedLoopConfig, perceive: Perceive) -> Callable[[jax.Arr
         state, path, rows, info, belief = jax.lax.cond(state.done, skipped, active, state, previous)
         return (state, path), (rows, info, belief)
 
-    def episode(key: jax.Array, scenario: Scenario) -> Episodes:
+    def episode(key: jax.Array, scenario: Scenario, p_safe: jax.Array) -> Episodes:
         k_noise, keys = episode_keys(key, cfg)
         start = env.init(scenario, k_noise, cfg.env)
+        p_safe = jnp.asarray(p_safe, jnp.float32)
         (final, _), (rows, info, beliefs) = jax.lax.scan(
-            cycle, (start, Path.empty(cfg.planner.max_path_len)), keys
+            lambda carry, k: cycle(carry, k, p_safe), (start, Path.empty(cfg.planner.max_path_len)), keys
         )
         ego, executed, risk, gap = (x.reshape((-1,) + x.shape[2:]) for x in rows)
         last = jnp.maximum(final.step - 1, 0) // steps  # the cycle of the last step taken
@@ -354,26 +358,32 @@ def make_episode(cfg: ClosedLoopConfig, perceive: Perceive) -> Callable[[jax.Arr
 
 @dataclasses.dataclass(frozen=True)
 class Rollout:
-    """``rollout(keys [B], scenarios [B]) -> Episodes [B]`` (``make_rollout``), and the
-    StableHLO of its computation."""
+    """``rollout(keys [B], scenarios [B], p_safe=None) -> Episodes [B]`` (``make_rollout``;
+    ``p_safe`` a scalar or ``[B]``, by default the configuration's), and the StableHLO
+    of its computation."""
 
-    run: Callable[[jax.Array, Scenario], Episodes]  # jitted, over the devices
-    local: Callable[[jax.Array, Scenario], Episodes]  # jitted, the computation on one device
+    run: Callable[[jax.Array, Scenario, jax.Array], Episodes]  # jitted, over the devices
+    local: Callable[[jax.Array, Scenario, jax.Array], Episodes]  # jitted, the computation on one device
     multiple: int  # the batch must be a multiple of devices x group_size
+    p_safe: float  # the default p_safe (cfg.planner.p_safe)
 
-    def __call__(self, keys: jax.Array, scenarios: Scenario) -> Episodes:
+    def _p_safe(self, keys: jax.Array, p_safe: jax.Array | float | None) -> jax.Array:
+        value = self.p_safe if p_safe is None else p_safe
+        return jnp.broadcast_to(jnp.asarray(value, jnp.float32), keys.shape[:1])
+
+    def __call__(self, keys: jax.Array, scenarios: Scenario, p_safe: jax.Array | float | None = None) -> Episodes:
         if keys.shape[0] % self.multiple:
             raise ValueError(f"a batch of {keys.shape[0]} episodes is not a multiple of devices x group_size = "
                              f"{self.multiple}")
-        return self.run(keys, scenarios)
+        return self.run(keys, scenarios, self._p_safe(keys, p_safe))
 
     def stablehlo(self, keys: jax.Array, scenarios: Scenario) -> str:
         """The StableHLO text (no debug information) of the one-device computation for
         arguments of the shapes of ``keys`` and ``scenarios``: what the episodes are a
-        function of besides those arguments, the perception's model and surrogate
-        included (they are constants of the computation). The same for any number of
-        devices, which give the same episodes."""
-        return self.local.lower(keys, scenarios).as_text(debug_info=False)
+        function of besides the arguments (keys, scenarios, p_safe), the perception's
+        model and surrogate included (they are constants of the computation). The same
+        for any number of devices, which give the same episodes, and for any p_safe."""
+        return self.local.lower(keys, scenarios, self._p_safe(keys, None)).as_text(debug_info=False)
 
 
 def make_rollout(cfg: ClosedLoopConfig, perceive: Perceive, devices: list | None = None) -> Rollout:
@@ -384,10 +394,10 @@ def make_rollout(cfg: ClosedLoopConfig, perceive: Perceive, devices: list | None
     scenario sets of one shape share one compilation."""
     episode = make_episode(cfg, perceive)
 
-    def local(keys: jax.Array, scenarios: Scenario) -> Episodes:
+    def local(keys: jax.Array, scenarios: Scenario, p_safe: jax.Array) -> Episodes:
         if cfg.group_size == 1:
-            return jax.lax.map(lambda args: episode(*args), (keys, scenarios))
-        grouped = jax.tree.map(lambda x: x.reshape((-1, cfg.group_size) + x.shape[1:]), (keys, scenarios))
+            return jax.lax.map(lambda args: episode(*args), (keys, scenarios, p_safe))
+        grouped = jax.tree.map(lambda x: x.reshape((-1, cfg.group_size) + x.shape[1:]), (keys, scenarios, p_safe))
         out = jax.lax.map(lambda args: jax.vmap(episode)(*args), grouped)
         return jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), out)
 
@@ -399,5 +409,6 @@ def make_rollout(cfg: ClosedLoopConfig, perceive: Perceive, devices: list | None
         mesh = Mesh(np.asarray(devices), ("batch",))
         batch = PartitionSpec("batch")
         # check_vma=False: the planner's loops start from constant (unvarying) carries.
-        run = jax.jit(jax.shard_map(local, mesh=mesh, in_specs=(batch, batch), out_specs=batch, check_vma=False))
-    return Rollout(run=run, local=one_device, multiple=len(devices) * cfg.group_size)
+        run = jax.jit(jax.shard_map(local, mesh=mesh, in_specs=(batch, batch, batch), out_specs=batch,
+                                    check_vma=False))
+    return Rollout(run=run, local=one_device, multiple=len(devices) * cfg.group_size, p_safe=cfg.planner.p_safe)

@@ -18,8 +18,9 @@ Every chunk of episodes is saved under ``out/chunks`` as it finishes
 (``rollout.save_episodes``, atomically), named by its set, run, start and a digest
 of what its episodes are a function of (``chunk_path``): the StableHLO of the
 rollout's computation (``Rollout.stablehlo``: the loop, the planner and the
-perception with its model or surrogate as constants) and the chunk's episode keys and
-scenarios. A run that is stopped and started again with the same ``out`` loads the
+perception with its model or surrogate as constants) and its arguments, the chunk's
+episode keys and scenarios and the run's p_safe (an argument, so the runs of a p_safe
+sweep share one compilation). A run that is stopped and started again with the same ``out`` loads the
 chunks it already has and computes only the rest (with their recorded wall time):
 exactly a change of computation or of inputs invalidates a chunk; a comment, the
 metrics, the tables, the figures or the number of devices do not.
@@ -119,13 +120,13 @@ def sample_set(cfg: EvalConfig, index: int) -> tuple[jax.Array, Scenario]:
     return fold(k_episode, ids), scenarios
 
 
-def chunk_path(set_name: str, label: str, start: int, keys: jax.Array, scenarios: Scenario,
+def chunk_path(set_name: str, label: str, start: int, keys: jax.Array, scenarios: Scenario, p_safe: float,
                computation: str) -> pathlib.Path:
     """``chunks/<set>-<label>-<start>-<digest>.npz``: the file of the chunk of episodes
     ``start ...`` of run ``label`` on set ``set_name``, the digest over what its episodes
-    are a function of: the ``computation`` (``Rollout.stablehlo``) and the chunk's
-    episode keys and scenarios."""
-    digest = hashlib.sha256(computation.encode())
+    are a function of: the ``computation`` (``Rollout.stablehlo``) and its arguments,
+    the chunk's episode keys and scenarios and ``p_safe``."""
+    digest = hashlib.sha256(computation.encode() + repr(float(p_safe)).encode())
     for leaf in jax.tree.leaves((jax.random.key_data(keys), scenarios)):
         digest.update(np.ascontiguousarray(leaf).tobytes())
     return pathlib.Path("chunks") / f"{set_name}-{label}-{start:06d}-{digest.hexdigest()[:16]}.npz"
@@ -161,21 +162,22 @@ def run_sweep(cfg: EvalConfig, model_dir: str | pathlib.Path | None, out: str | 
     bar = tqdm(total=len(runs) * cfg.episodes, unit="episode", disable=not progress, desc="closed loop")
     rollouts: dict[PlannerConfig, rollout.Rollout] = {}
     for label, planner, index in runs:
-        loop = dataclasses.replace(cfg.loop, planner=planner)
         name = cfg.sets[index].name
-        if planner not in rollouts:
-            rollouts[planner] = rollout.make_rollout(loop, perceive)
-        run = rollouts[planner]
+        # p_safe is an argument of the rollout: the runs of a p_safe sweep share one compilation.
+        shared = dataclasses.replace(planner, p_safe=PlannerConfig.p_safe)
+        if shared not in rollouts:
+            rollouts[shared] = rollout.make_rollout(dataclasses.replace(cfg.loop, planner=shared), perceive)
+        run = rollouts[shared]
         computation = run.stablehlo(*jax.tree.map(lambda x: x[:cfg.chunk], sets[index]))  # every chunk's shape
         chunks, wall = [], 0.0
         for c in range(0, cfg.episodes, cfg.chunk):
             part = jax.tree.map(lambda x: x[c:c + cfg.chunk], sets[index])
-            path = out / chunk_path(name, label, c, *part, computation)
+            path = out / chunk_path(name, label, c, *part, planner.p_safe, computation)
             if path.is_file():
                 ep, extra = rollout.load_episodes(path)
             else:
                 start = time.perf_counter()
-                ep = jax.tree.map(np.asarray, run(*part))
+                ep = jax.tree.map(np.asarray, run(*part, p_safe=planner.p_safe))
                 extra = {"wall_s": time.perf_counter() - start}
                 rollout.save_episodes(path, ep, **extra)
             chunks.append(ep)

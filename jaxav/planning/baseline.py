@@ -115,7 +115,7 @@ class BaselinePlanner:
             t = time + (s + 1) * cfg.dt
             r, collision = self._checks(nxt, cov, t)
             ok = self._in_road(nxt) and not collision and depth + s + 1 < cfg.max_path_len
-            if not ok or (cfg.chance_constraint and r >= 1 - cfg.p_safe):
+            if not ok or (cfg.chance_constraint and r >= self.risk_bound):
                 break
             at_goal = (nxt[0] - self.goal[0]) ** 2 + (nxt[1] - self.goal[1]) ** 2 <= self.goal_radius**2
             steps.append((nxt, cov, t, r, at_goal))
@@ -156,6 +156,7 @@ class BaselinePlanner:
         self._obstacles(problem.obstacles)
         self.ego_half = np.asarray(problem.ego_half_extent, float)
         self.goal, self.goal_radius = np.asarray(problem.goal, float), float(problem.goal_radius)
+        self.risk_bound = float(problem.risk_bound)
         road = problem.road
         self.road_width = float(road.lane_width * road.num_lanes)
         self.x_min, self.x_max = float(road.x_min), float(road.x_max)
@@ -169,7 +170,7 @@ class BaselinePlanner:
         self.risk[0] = self.risk_sum[0] = r0
         self.at_goal[0] = np.sum((root[:2] - self.goal) ** 2) <= self.goal_radius**2
         self.n = 1
-        start_ok = self._in_road(root) and not collision and (r0 < 1 - cfg.p_safe or not cfg.chance_constraint)
+        start_ok = self._in_road(root) and not collision and (r0 < self.risk_bound or not cfg.chance_constraint)
         it = 0
         while (start_ok and not self.at_goal[0] and it < cfg.max_iterations and self.n < n_max
                and self.at_goal[:self.n].sum() < cfg.max_goal_nodes):

@@ -25,13 +25,15 @@ class ProblemError(ValueError):
 def problem_with_beliefs(scenario: Scenario, cfg: PlannerConfig, obstacles: ObstacleBelief) -> Problem:
     """The problem of one (unbatched) scene with the given obstacle beliefs: the true ego
     state with the planner's localisation covariance ``cfg.initial_cov``, the goal with
-    ``cfg.goal_radius``, and the road (each cycle of the closed loop)."""
+    ``cfg.goal_radius``, the chance bound ``1 - cfg.p_safe``, and the road (each cycle
+    of the closed loop)."""
     return Problem(
         ego_state=scenario.ego_state,
         ego_cov=jnp.asarray(cfg.initial_cov, jnp.float32),
         ego_half_extent=0.5 * scenario.ego_size[:2],
         goal=scenario.goal[:2],
         goal_radius=jnp.asarray(cfg.goal_radius, jnp.float32),
+        risk_bound=jnp.asarray(1.0 - cfg.p_safe, jnp.float32),
         road=scenario.road,
         obstacles=obstacles,
     )
@@ -67,7 +69,7 @@ def validate_problem(problem: Problem) -> None:
     or size, a covariance that is not symmetric positive semi-definite, or a start or
     goal outside the road."""
     p = {name: np.asarray(getattr(problem, name)) for name in ("ego_state", "ego_cov", "ego_half_extent", "goal",
-                                                               "goal_radius")}
+                                                               "goal_radius", "risk_bound")}
     road = {name: np.asarray(getattr(problem.road, name)) for name in ("lane_width", "num_lanes", "x_min", "x_max")}
     obs = problem.obstacles
     valid = np.asarray(obs.valid)
@@ -78,6 +80,8 @@ def validate_problem(problem: Problem) -> None:
     for name in ("centre", "half_extent", "yaw", "velocity", "position_cov", "extent_std", "existence", "entropy",
                  "mutual_info"):
         _check_finite(f"obstacles.{name}", np.asarray(getattr(obs, name)), valid)
+    if not 0.0 < p["risk_bound"] < 1.0:
+        raise ProblemError(f"risk_bound = {p['risk_bound']} must lie in (0, 1) (it is 1 - p_safe)")
     if p["goal_radius"] <= 0:
         raise ProblemError(f"goal_radius = {p['goal_radius']} must be positive")
     if np.any(p["ego_half_extent"] <= 0):

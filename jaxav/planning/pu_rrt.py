@@ -121,7 +121,8 @@ def _input_ok(problem: Problem) -> jax.Array:
         finite.append(jnp.all(per_obstacle | ~obs.valid))
     road, goal = problem.road, problem.goal
     on_road = (goal[0] >= road.x_min) & (goal[0] <= road.x_max) & (goal[1] >= 0.0) & (goal[1] <= road.width)
-    return jnp.all(jnp.stack(finite)) & on_road
+    bound_ok = (problem.risk_bound > 0.0) & (problem.risk_bound < 1.0)
+    return jnp.all(jnp.stack(finite)) & on_road & bound_ok
 
 
 def _sanitise(problem: Problem) -> Problem:
@@ -145,7 +146,7 @@ def grow_tree(
     root, root_cov = problem.ego_state, problem.ego_cov
     root_risk, root_collision = risk_lib.pose_checks(root[:3], root_cov, 0.0, half, obs, obstacle_cov, keep)
     start_ok = (problem.road.contains(root[:3], half) & ~root_collision
-                & risk_lib.chance_ok(root_risk, 0.0, cfg))
+                & risk_lib.chance_ok(root_risk, 0.0, problem.risk_bound, cfg))
     start_at_goal = jnp.sum((root[:2] - problem.goal) ** 2) <= problem.goal_radius**2
     tree = tree_lib.init(root, root_cov, root_risk, start_at_goal, cfg.max_nodes)
     samples = sample_targets(key, problem, keep, cfg)

@@ -114,15 +114,15 @@ def checks_with_prediction(
                        cfg.prediction_horizon)
 
 
-def chance_ok(risk: jax.Array, spent: jax.Array, cfg: PlannerConfig) -> jax.Array:
+def chance_ok(risk: jax.Array, spent: jax.Array, bound: jax.Array, cfg: PlannerConfig) -> jax.Array:
     """``[]`` bool: poses with risks ``risk`` (``[]`` or ``[n]``) satisfy the chance
     constraint after ``spent`` (the risk summed from the root before them): each below
-    ``1 - p_safe`` (Eq. 23, ``chance_bound="waypoint"``), or ``spent`` plus their sum
-    below it (``"path"``: Boole over the path, the risk allocation of a joint chance
-    constraint). Always True without a chance constraint (CL-RRT)."""
+    ``bound = 1 - p_safe`` (``Problem.risk_bound``; Eq. 23, ``chance_bound="waypoint"``),
+    or ``spent`` plus their sum below it (``"path"``: Boole over the path, the risk
+    allocation of a joint chance constraint). Always True without a chance constraint
+    (CL-RRT)."""
     if not cfg.chance_constraint:
         return jnp.asarray(True)
-    bound = 1.0 - cfg.p_safe
     if cfg.chance_bound == "path":
         return spent + jnp.sum(risk) < bound
     return jnp.all(risk < bound)

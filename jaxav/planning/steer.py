@@ -125,10 +125,10 @@ def node_checks(
         ahead = keep & ~stopping.followers(state[:3], time, half, problem.obstacles)
     r, collision = risk_lib.checks_with_prediction(state[:3], cov, time, half, problem.obstacles, obstacle_cov, ahead,
                                                    cfg)
-    ok = problem.road.contains(state[:3], half) & ~collision & risk_lib.chance_ok(r, spent, cfg)
+    ok = problem.road.contains(state[:3], half) & ~collision & risk_lib.chance_ok(r, spent, problem.risk_bound, cfg)
     if cfg.stop_check:
         stop_risk, stop_free = stopping.stop_checks(state, cov, time, half, problem, obstacle_cov, keep, cfg)
-        ok = ok & stop_free & risk_lib.chance_ok(stop_risk, spent + r, cfg)
+        ok = ok & stop_free & risk_lib.chance_ok(stop_risk, spent + r, problem.risk_bound, cfg)
     return r, ok
 
 

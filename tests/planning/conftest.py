@@ -23,6 +23,7 @@ def make_problem(cars=(), ego=(0.0, 1.5 * LANE, 0.0, 8.0), goal=(38.0, 2.5 * LAN
         ego_half_extent=jnp.array([2.25, 0.9]),
         goal=jnp.array(goal, jnp.float32),
         goal_radius=jnp.asarray(cfg.goal_radius, jnp.float32),
+        risk_bound=jnp.asarray(1.0 - cfg.p_safe, jnp.float32),
         road=Road(lane_width=jnp.asarray(LANE), num_lanes=jnp.asarray(4, jnp.int32), x_min=jnp.asarray(-30.0),
                   x_max=jnp.asarray(90.0)),
         obstacles=belief_from_boxes(boxes, speed, jnp.ones(len(cars), bool), capacity, position_std, extent_std),

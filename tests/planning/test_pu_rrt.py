@@ -162,6 +162,7 @@ def test_goal_outside_the_road_and_nan_inputs_give_invalid_input_and_no_nan(plan
         "obstacles.centre": base.replace(obstacles=base.obstacles.replace(
             centre=base.obstacles.centre.at[1, 0].set(jnp.nan))),
         "ego_cov": base.replace(ego_cov=base.ego_cov.at[0, 0].set(jnp.inf)),
+        "risk_bound": base.replace(risk_bound=jnp.asarray(1.5)),  # 1 - p_safe must be a probability
     }
     for field, problem in cases.items():
         result = plan(jax.random.key(0), problem)
@@ -189,6 +190,19 @@ def test_validate_problem_names_bad_covariances_and_sizes():
     with pytest.raises(ProblemError, match="ego_state position"):
         validate_problem(base.replace(ego_state=base.ego_state.at[1].set(-3.0)))
     validate_problem(base)
+
+
+def test_the_chance_bound_is_an_input_of_the_one_compiled_planner(plan, lane_change):
+    """``Problem.risk_bound = 1 - p_safe``: a problem built with p_safe = 0.9 planned by
+    the default planner is the plan of a planner configured with p_safe = 0.9."""
+    loose = dataclasses.replace(CFG, p_safe=0.9)
+    problem = lane_change.replace(risk_bound=jnp.asarray(1.0 - loose.p_safe, jnp.float32))
+    got, want = plan(jax.random.key(2), problem), jitted_planner(loose)(jax.random.key(2), problem)
+    for a, b in zip(jax.tree.leaves(got), jax.tree.leaves(want)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    tight = plan(jax.random.key(2), lane_change)  # 1 - 0.99: another tree
+    assert not np.array_equal(np.asarray(tight.tree.state), np.asarray(got.tree.state))
+    assert_path_is_safe(problem, got, loose)
 
 
 def test_variants_differ_by_configuration_only(lane_change):

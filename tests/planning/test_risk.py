@@ -182,8 +182,9 @@ def test_prediction_growth_is_the_acceleration_variance_along_each_heading():
 
 
 def test_chance_ok_per_waypoint_and_over_the_path():
-    waypoint, path = PlannerConfig(p_safe=0.99), PlannerConfig(p_safe=0.99, chance_bound="path")
-    r = jnp.array([0.004, 0.004, 0.004])
-    assert bool(risk.chance_ok(r, 0.0, waypoint)) and not bool(risk.chance_ok(r, 0.0, path))  # 0.012 > 0.01
-    assert bool(risk.chance_ok(r[:2], 0.0, path)) and not bool(risk.chance_ok(r[:2], 0.003, path))
-    assert bool(risk.chance_ok(jnp.array(0.5), 0.0, PlannerConfig(chance_constraint=False)))
+    waypoint, path = PlannerConfig(), PlannerConfig(chance_bound="path")
+    r, bound = jnp.array([0.004, 0.004, 0.004]), jnp.asarray(0.01)  # p_safe = 0.99
+    assert bool(risk.chance_ok(r, 0.0, bound, waypoint)) and not bool(risk.chance_ok(r, 0.0, bound, path))  # 0.012
+    assert bool(risk.chance_ok(r[:2], 0.0, bound, path)) and not bool(risk.chance_ok(r[:2], 0.003, bound, path))
+    assert not bool(risk.chance_ok(r, 0.0, jnp.asarray(0.004), waypoint))  # the bound is the argument, not cfg.p_safe
+    assert bool(risk.chance_ok(jnp.array(0.5), 0.0, bound, PlannerConfig(chance_constraint=False)))
