@@ -60,13 +60,13 @@ def _measure(loop: rollout.ClosedLoopConfig, perceive: rollout.Perceive, batch: 
     keys, scenarios = sweep.sample_set(sweep.EvalConfig(loop=loop, episodes=batch, chunk=batch, seed=seed), 0)
     run = rollout.make_rollout(loop, perceive)
     t0 = time.perf_counter()
-    p_safe = jnp.full(keys.shape[:1], loop.planner.p_safe)
-    compiled = run.run.lower(keys, scenarios, p_safe).compile()
+    bound = jnp.full(keys.shape[:1], rollout.risk_bound_of(loop.planner.p_safe))
+    compiled = run.run.lower(keys, scenarios, bound).compile()
     compile_s = time.perf_counter() - t0
     last = {}
 
     def call() -> None:
-        last["episodes"] = jax.block_until_ready(compiled(keys, scenarios, p_safe))
+        last["episodes"] = jax.block_until_ready(compiled(keys, scenarios, bound))
 
     run_s = time_call(call, repeats=repeats, warmup=0)["median_ms"] / 1e3
     episodes = last["episodes"]

@@ -44,7 +44,7 @@ class Replay:
 def replay(cfg: rollout.ClosedLoopConfig, perceive: rollout.Perceive, key: jax.Array,
            scenario: Scenario) -> Replay:
     """Episode ``key`` from ``scenario`` (unbatched) with its traffic and its cycles' trees."""
-    episode = jax.jit(rollout.make_episode(cfg, perceive))(key, scenario, cfg.planner.p_safe)
+    episode = jax.jit(rollout.make_episode(cfg, perceive))(key, scenario, rollout.risk_bound_of(cfg.planner.p_safe))
     steps = cfg.replan_every
     ego = episode.ego
 

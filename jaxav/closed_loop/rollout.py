@@ -265,10 +265,11 @@ def plan_keys(key: jax.Array, cfg: ClosedLoopConfig) -> jax.Array:
 
 
 def make_episode(cfg: ClosedLoopConfig, perceive: Perceive) -> Callable[[jax.Array, Scenario, jax.Array], Episodes]:
-    """``episode(key, scenario, p_safe) -> Episodes``: one episode from ``scenario``
+    """``episode(key, scenario, risk_bound) -> Episodes``: one episode from ``scenario``
     (module docstring), its motion noise, perception and planning keyed by ``key``,
-    planned with the chance bound ``1 - p_safe`` (``[]``, an argument: one compiled
-    episode serves every p_safe; ``cfg.planner.p_safe`` is not read)."""
+    planned with the chance bound ``risk_bound = 1 - p_safe`` (``[]``, an argument: one
+    compiled episode serves every p_safe; ``cfg.planner.p_safe`` is not read;
+    ``risk_bound_of`` gives the bound of a p_safe as ``problem_with_beliefs`` does)."""
     replan = make_replanner(cfg.planner)
     steps = cfg.replan_every
 
@@ -291,13 +292,13 @@ def make_episode(cfg: ClosedLoopConfig, perceive: Perceive) -> Callable[[jax.Arr
         (state, _), rows = jax.lax.scan(one, (state, errors), jnp.arange(steps))
         return state, rows
 
-    def cycle(carry, key, p_safe):
+    def cycle(carry, key, risk_bound):
         state, previous = carry
         k_perceive, k_plan = perceive_and_plan_keys(key)
 
         def active(state, previous):
             belief = perceive(k_perceive, state.scenario)
-            problem = problem_with_beliefs(state.scenario, cfg.planner, belief).replace(risk_bound=1.0 - p_safe)
+            problem = problem_with_beliefs(state.scenario, cfg.planner, belief).replace(risk_bound=risk_bound)
             result = replan(k_plan, problem, previous)
             # A path that misses the goal is driven at its planned speeds when every node of it
             # can stop safely (stop_check), else brought to rest at its end.
@@ -317,12 +318,11 @@ def make_episode(cfg: ClosedLoopConfig, perceive: Perceive) -> Callable[[jax.Arr
         state, path, rows, info, belief = jax.lax.cond(state.done, skipped, active, state, previous)
         return (state, path), (rows, info, belief)
 
-    def episode(key: jax.Array, scenario: Scenario, p_safe: jax.Array) -> Episodes:
+    def episode(key: jax.Array, scenario: Scenario, risk_bound: jax.Array) -> Episodes:
         k_noise, keys = episode_keys(key, cfg)
         start = env.init(scenario, k_noise, cfg.env)
-        p_safe = jnp.asarray(p_safe, jnp.float32)
         (final, _), (rows, info, beliefs) = jax.lax.scan(
-            lambda carry, k: cycle(carry, k, p_safe), (start, Path.empty(cfg.planner.max_path_len)), keys
+            lambda carry, k: cycle(carry, k, risk_bound), (start, Path.empty(cfg.planner.max_path_len)), keys
         )
         ego, executed, risk, gap = (x.reshape((-1,) + x.shape[2:]) for x in rows)
         last = jnp.maximum(final.step - 1, 0) // steps  # the cycle of the last step taken
@@ -356,6 +356,12 @@ def make_episode(cfg: ClosedLoopConfig, perceive: Perceive) -> Callable[[jax.Arr
     return episode
 
 
+def risk_bound_of(p_safe: jax.Array | float) -> jax.Array:
+    """``1 - p_safe`` as float32, computed on the host in float64 like
+    ``problem.problem_with_beliefs`` does (a float32 subtraction rounds differently)."""
+    return jnp.asarray(1.0 - np.asarray(p_safe, np.float64), jnp.float32)
+
+
 @dataclasses.dataclass(frozen=True)
 class Rollout:
     """``rollout(keys [B], scenarios [B], p_safe=None) -> Episodes [B]`` (``make_rollout``;
@@ -367,15 +373,14 @@ class Rollout:
     multiple: int  # the batch must be a multiple of devices x group_size
     p_safe: float  # the default p_safe (cfg.planner.p_safe)
 
-    def _p_safe(self, keys: jax.Array, p_safe: jax.Array | float | None) -> jax.Array:
-        value = self.p_safe if p_safe is None else p_safe
-        return jnp.broadcast_to(jnp.asarray(value, jnp.float32), keys.shape[:1])
+    def _risk_bound(self, keys: jax.Array, p_safe: jax.Array | float | None) -> jax.Array:
+        return jnp.broadcast_to(risk_bound_of(self.p_safe if p_safe is None else p_safe), keys.shape[:1])
 
     def __call__(self, keys: jax.Array, scenarios: Scenario, p_safe: jax.Array | float | None = None) -> Episodes:
         if keys.shape[0] % self.multiple:
             raise ValueError(f"a batch of {keys.shape[0]} episodes is not a multiple of devices x group_size = "
                              f"{self.multiple}")
-        return self.run(keys, scenarios, self._p_safe(keys, p_safe))
+        return self.run(keys, scenarios, self._risk_bound(keys, p_safe))
 
     def stablehlo(self, keys: jax.Array, scenarios: Scenario) -> str:
         """The StableHLO text (no debug information) of the one-device computation for
@@ -383,7 +388,7 @@ class Rollout:
         function of besides the arguments (keys, scenarios, p_safe), the perception's
         model and surrogate included (they are constants of the computation). The same
         for any number of devices, which give the same episodes, and for any p_safe."""
-        return self.local.lower(keys, scenarios, self._p_safe(keys, None)).as_text(debug_info=False)
+        return self.local.lower(keys, scenarios, self._risk_bound(keys, None)).as_text(debug_info=False)
 
 
 def make_rollout(cfg: ClosedLoopConfig, perceive: Perceive, devices: list | None = None) -> Rollout:
@@ -394,10 +399,10 @@ def make_rollout(cfg: ClosedLoopConfig, perceive: Perceive, devices: list | None
     scenario sets of one shape share one compilation."""
     episode = make_episode(cfg, perceive)
 
-    def local(keys: jax.Array, scenarios: Scenario, p_safe: jax.Array) -> Episodes:
+    def local(keys: jax.Array, scenarios: Scenario, risk_bound: jax.Array) -> Episodes:
         if cfg.group_size == 1:
-            return jax.lax.map(lambda args: episode(*args), (keys, scenarios, p_safe))
-        grouped = jax.tree.map(lambda x: x.reshape((-1, cfg.group_size) + x.shape[1:]), (keys, scenarios, p_safe))
+            return jax.lax.map(lambda args: episode(*args), (keys, scenarios, risk_bound))
+        grouped = jax.tree.map(lambda x: x.reshape((-1, cfg.group_size) + x.shape[1:]), (keys, scenarios, risk_bound))
         out = jax.lax.map(lambda args: jax.vmap(episode)(*args), grouped)
         return jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), out)
 
