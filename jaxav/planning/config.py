@@ -55,7 +55,7 @@ class PlannerConfig:
     max_speed: float = 15.0  # m/s
     vehicle: VehicleParams = VehicleParams()
     # Uncertainty and the chance constraint (Eq. 16-23).
-    p_safe: float = 0.99
+    p_safe: float = 0.99  # built problems get risk_bound = 1 - p_safe; the compiled planner reads the problem's
     chance_constraint: bool = True  # False: CL-RRT (exact collision test only)
     obstacle_cov: Matrix2 | None = None  # None: the belief's S_j; else one fixed S for all obstacles (CC-RRT)
     initial_cov: Matrix3 = ((0.2, 0.0, 0.0), (0.0, 0.2, 0.0), (0.0, 0.0, 0.1))  # ego pose, for built problems
