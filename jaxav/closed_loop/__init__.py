@@ -4,11 +4,11 @@ rate. Figures: ``jaxav.closed_loop.figures`` (imports matplotlib)."""
 
 from jaxav.closed_loop.outcomes import format_table, summarize, wilson_interval
 from jaxav.closed_loop.perceive import PerceptionConfig, belief_from_detections, make_perceive, select_points
-from jaxav.closed_loop.rollout import ClosedLoopConfig, Episodes, make_episode, make_rollout, track
+from jaxav.closed_loop.rollout import ClosedLoopConfig, Episodes, Rollout, make_episode, make_rollout, track
 from jaxav.closed_loop.sweep import EvalConfig, ScenarioSet, run_sweep
 
 __all__ = [
-    "ClosedLoopConfig", "Episodes", "EvalConfig", "PerceptionConfig", "ScenarioSet", "belief_from_detections",
+    "ClosedLoopConfig", "Episodes", "EvalConfig", "PerceptionConfig", "Rollout", "ScenarioSet", "belief_from_detections",
     "format_table", "make_episode", "make_perceive", "make_rollout", "run_sweep", "select_points", "summarize", "track",
     "wilson_interval",
 ]
