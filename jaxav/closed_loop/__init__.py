@@ -8,7 +8,7 @@ from jaxav.closed_loop.rollout import ClosedLoopConfig, Episodes, Rollout, make_
 from jaxav.closed_loop.sweep import EvalConfig, ScenarioSet, run_sweep
 
 __all__ = [
-    "ClosedLoopConfig", "Episodes", "EvalConfig", "PerceptionConfig", "Rollout", "ScenarioSet", "belief_from_detections",
-    "format_table", "make_episode", "make_perceive", "make_rollout", "run_sweep", "select_points", "summarize", "track",
-    "wilson_interval",
+    "ClosedLoopConfig", "Episodes", "EvalConfig", "PerceptionConfig", "Rollout", "ScenarioSet",
+    "belief_from_detections", "format_table", "make_episode", "make_perceive", "make_rollout", "run_sweep",
+    "select_points", "summarize", "track", "wilson_interval",
 ]

@@ -17,5 +17,6 @@ from jaxav.planning.types import Path, PlanResult, PlanStats, Problem
 
 __all__ = [
     "Path", "PlanResult", "PlanStats", "PlannerConfig", "Problem", "ProblemError", "Tree", "make_batch_planner",
-    "make_planner", "make_replanner", "problem_from_scenario", "problem_with_beliefs", "risk", "stopping", "validate_problem",
+    "make_planner", "make_replanner", "problem_from_scenario", "problem_with_beliefs", "risk", "stopping",
+    "validate_problem",
 ]

@@ -23,7 +23,7 @@ class Problem:
     ego_half_extent: jax.Array  # [2] m, (l/2, w/2)
     goal: jax.Array  # [2] m, goal position (heading free)
     goal_radius: jax.Array  # [] m
-    risk_bound: jax.Array  # [] the chance bound 1 - p_safe (Eq. 23): an input, so one compiled planner serves any p_safe
+    risk_bound: jax.Array  # [] chance bound 1 - p_safe (Eq. 23): an input, one compiled planner serves any p_safe
     road: Road
     obstacles: ObstacleBelief
 
