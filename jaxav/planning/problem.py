@@ -3,12 +3,16 @@
 ``problem_with_beliefs`` is the problem of a simulated scene with given obstacle
 beliefs (the closed loop's, from perception); ``problem_from_scenario`` takes the true
 boxes with a given uncertainty as the beliefs (tests, benchmarks).
-``validate_problem`` names the field and value of a bad input (the jitted planner only
-returns ``PlanResult.INVALID_INPUT``).
+``problem_checks`` is every requirement on a problem's values, jittable: the compiled
+planner returns ``PlanResult.INVALID_INPUT`` when one fails (``passes_checks``), and
+``validate_problem`` names the field and value on the host.
 """
 
 from __future__ import annotations
 
+import dataclasses
+
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -54,48 +58,95 @@ def problem_from_scenario(
     return problem_with_beliefs(scenario, cfg, beliefs)
 
 
-def _check_finite(name: str, value: np.ndarray, mask: np.ndarray | None = None) -> None:
-    bad = ~np.isfinite(value)
-    if mask is not None:
-        bad &= mask.reshape(mask.shape + (1,) * (bad.ndim - mask.ndim))
-    if bad.any():
-        index = tuple(int(i) for i in np.argwhere(bad)[0])
-        raise ProblemError(f"{name}{list(index)} = {value[index]} is not finite")
+PSD_TOLERANCE = 1e-6  # asymmetry and negative eigenvalue a covariance may have (float32 rounding)
+OBSTACLE_FIELDS = ("centre", "half_extent", "yaw", "velocity", "position_cov", "extent_std", "existence", "entropy",
+                   "mutual_info", "age")
+
+
+@dataclasses.dataclass(frozen=True)
+class Check:
+    """One requirement on a problem's values: ``ok [n]`` for each of the ``n`` values
+    (or obstacle slots) ``value [n, ...]`` of the field ``name``; padding obstacle slots
+    always pass."""
+
+    name: str
+    rule: str  # what a failing value violates, as the error says it
+    ok: jax.Array  # [n] bool
+    value: jax.Array  # [n, ...]
+
+
+def _psd(cov: jax.Array) -> jax.Array:
+    """``[...]`` bool: the matrices ``[..., d, d]`` are symmetric positive semi-definite."""
+    symmetric = jnp.all(jnp.abs(cov - jnp.swapaxes(cov, -1, -2)) <= PSD_TOLERANCE, axis=(-2, -1))
+    return symmetric & (jnp.linalg.eigvalsh(0.5 * (cov + jnp.swapaxes(cov, -1, -2)))[..., 0] >= -PSD_TOLERANCE)
+
+
+def problem_checks(problem: Problem) -> list[Check]:
+    """Every requirement on an unbatched problem, in the order they are reported (the
+    finite values first): jittable, so that the compiled planner (``INVALID_INPUT``)
+    and ``validate_problem`` (the first failing value, named) check exactly the same."""
+    obs, road = problem.obstacles, problem.road
+    valid = obs.valid
+
+    def flat(x):
+        return jnp.asarray(x).reshape(-1)
+
+    def per_slot(ok):  # [K, ...] -> [K], padding slots pass
+        return jnp.all(ok.reshape(ok.shape[0], -1), -1) | ~valid
+
+    checks = [Check(name, "is not finite", jnp.isfinite(flat(x)), flat(x)) for name, x in (
+        ("ego_state", problem.ego_state), ("ego_cov", problem.ego_cov), ("ego_half_extent", problem.ego_half_extent),
+        ("goal", problem.goal), ("goal_radius", problem.goal_radius), ("risk_bound", problem.risk_bound),
+        ("road.lane_width", road.lane_width), ("road.x_min", road.x_min), ("road.x_max", road.x_max))]
+    checks += [Check(f"obstacles.{name}", "is not finite", per_slot(jnp.isfinite(getattr(obs, name))),
+                     getattr(obs, name)) for name in OBSTACLE_FIELDS]
+    width = road.lane_width * road.num_lanes
+
+    def on_road(xy):
+        return ((xy[0] >= road.x_min) & (xy[0] <= road.x_max) & (xy[1] >= 0.0) & (xy[1] <= width))[None]
+
+    bounds = "lies outside the road x in [x_min, x_max], y in [0, lane_width * num_lanes]"
+    checks += [
+        Check("risk_bound", "must lie in (0, 1) (it is 1 - p_safe)",
+              flat((problem.risk_bound > 0.0) & (problem.risk_bound < 1.0)), flat(problem.risk_bound)),
+        Check("goal_radius", "must be positive", flat(problem.goal_radius > 0.0), flat(problem.goal_radius)),
+        Check("ego_half_extent", "must be positive", problem.ego_half_extent > 0.0, problem.ego_half_extent),
+        Check("road.lane_width", "must be positive", flat(road.lane_width > 0.0), flat(road.lane_width)),
+        Check("road.num_lanes", "must be at least 1", flat(road.num_lanes >= 1), flat(road.num_lanes)),
+        Check("road.x_max", "must exceed road.x_min", flat(road.x_max > road.x_min), flat(road.x_max)),
+        Check("obstacles.half_extent", "must be positive", per_slot(obs.half_extent > 0.0), obs.half_extent),
+        Check("obstacles.extent_std", "must not be negative", per_slot(obs.extent_std >= 0.0), obs.extent_std),
+        Check("obstacles.existence", "must lie in [0, 1]", per_slot((obs.existence >= 0.0) & (obs.existence <= 1.0)),
+              obs.existence),
+        Check("obstacles.entropy", "must not be negative", per_slot(obs.entropy >= 0.0), obs.entropy),
+        Check("obstacles.mutual_info", "must not be negative", per_slot(obs.mutual_info >= 0.0), obs.mutual_info),
+        Check("obstacles.age", "must not be negative", per_slot(obs.age >= 0.0), obs.age),
+        Check("ego_cov", "is not symmetric positive semi-definite", _psd(problem.ego_cov)[None], problem.ego_cov[None]),
+        Check("obstacles.position_cov", "is not symmetric positive semi-definite", per_slot(_psd(obs.position_cov)),
+              obs.position_cov),
+        Check("ego_state position", bounds, on_road(problem.ego_state[:2]), problem.ego_state[None, :2]),
+        Check("goal position", bounds, on_road(problem.goal), problem.goal[None]),
+    ]
+    return checks
+
+
+def passes_checks(problem: Problem) -> jax.Array:
+    """``[]`` bool: the problem passes every ``problem_checks`` (jittable)."""
+    return jnp.all(jnp.stack([jnp.all(c.ok) for c in problem_checks(problem)]))
 
 
 def validate_problem(problem: Problem) -> None:
-    """Raises ``ProblemError`` naming the first bad field and value of one unbatched
-    problem: a non-finite value (obstacles: valid slots only), a non-positive goal radius
-    or size, a covariance that is not symmetric positive semi-definite, or a start or
-    goal outside the road."""
-    p = {name: np.asarray(getattr(problem, name)) for name in ("ego_state", "ego_cov", "ego_half_extent", "goal",
-                                                               "goal_radius", "risk_bound")}
-    road = {name: np.asarray(getattr(problem.road, name)) for name in ("lane_width", "num_lanes", "x_min", "x_max")}
-    obs = problem.obstacles
-    valid = np.asarray(obs.valid)
-    for name, value in p.items():
-        _check_finite(name, value)
-    for name, value in road.items():
-        _check_finite(f"road.{name}", value.astype(float))
-    for name in ("centre", "half_extent", "yaw", "velocity", "position_cov", "extent_std", "existence", "entropy",
-                 "mutual_info"):
-        _check_finite(f"obstacles.{name}", np.asarray(getattr(obs, name)), valid)
-    if not 0.0 < p["risk_bound"] < 1.0:
-        raise ProblemError(f"risk_bound = {p['risk_bound']} must lie in (0, 1) (it is 1 - p_safe)")
-    if p["goal_radius"] <= 0:
-        raise ProblemError(f"goal_radius = {p['goal_radius']} must be positive")
-    if np.any(p["ego_half_extent"] <= 0):
-        raise ProblemError(f"ego_half_extent = {p['ego_half_extent']} must be positive")
-    half = np.asarray(obs.half_extent)[valid]
-    if np.any(half <= 0):
-        raise ProblemError(f"obstacles.half_extent = {half[np.any(half <= 0, -1)][0]} must be positive")
-    covs = [("ego_cov", p["ego_cov"])] + [(f"obstacles.position_cov[{i}]", c)
-                                           for i, c in zip(np.flatnonzero(valid), np.asarray(obs.position_cov)[valid])]
-    for name, cov in covs:
-        if not np.allclose(cov, cov.T, atol=1e-6) or np.linalg.eigvalsh(0.5 * (cov + cov.T)).min() < -1e-6:
-            raise ProblemError(f"{name} = {cov.tolist()} is not symmetric positive semi-definite")
-    width = float(road["lane_width"] * road["num_lanes"])
-    for name, (x, y) in (("ego_state", p["ego_state"][:2]), ("goal", p["goal"])):
-        if not (road["x_min"] <= x <= road["x_max"] and 0.0 <= y <= width):
-            raise ProblemError(f"{name} position ({x:.3f}, {y:.3f}) lies outside the road "
-                               f"x in [{float(road['x_min'])}, {float(road['x_max'])}], y in [0, {width}]")
+    """Raises ``ProblemError`` naming the first failing value of one unbatched problem
+    (``problem_checks``: a non-finite value, with obstacles in valid slots only; a
+    non-positive size, goal radius or lane width; a chance bound outside (0, 1); a
+    negative extent std, entropy, mutual information or age; an existence outside
+    [0, 1]; a covariance that is not symmetric positive semi-definite; a start or goal
+    outside the road). The jitted planner returns ``PlanResult.INVALID_INPUT`` for
+    exactly these problems."""
+    for check in problem_checks(problem):
+        ok = np.asarray(check.ok)
+        if not ok.all():
+            index = int(np.flatnonzero(~ok)[0])
+            value = np.asarray(check.value)[index]
+            where = f"[{index}]" if ok.shape[0] > 1 else ""
+            raise ProblemError(f"{check.name}{where} = {value.tolist()} {check.rule}")

@@ -18,6 +18,7 @@ from jaxav.geometry import points_in_boxes, wrap_angle
 from jaxav.planning import risk as risk_lib
 from jaxav.planning import tree as tree_lib
 from jaxav.planning.config import PlannerConfig
+from jaxav.planning.problem import passes_checks
 from jaxav.planning.steer import any_in_batch, extend, node_checks
 from jaxav.planning.types import Path, PlanResult, PlanStats, Problem
 
@@ -105,24 +106,6 @@ def select_candidates(
     stride = jnp.clip(jnp.sum(eligible) // m, 1, cfg.candidate_stride)
     pick = jnp.minimum(jnp.arange(m) * stride, ranked.shape[0] - 1)
     return ranked[pick], jnp.isfinite(ranked_score[pick]) & (jnp.arange(m) * stride < ranked.shape[0])
-
-
-def _input_ok(problem: Problem) -> jax.Array:
-    """``[]`` bool: every ego, goal and road value and every value of a valid obstacle
-    is finite, and the goal lies on the road. (``problem.validate_problem`` says which
-    value is wrong, on the host.)"""
-    obs = problem.obstacles
-    finite = [jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves((problem.ego_state, problem.ego_cov,
-                                                                 problem.ego_half_extent, problem.goal,
-                                                                 problem.goal_radius, problem.road))]
-    for field in (obs.centre, obs.half_extent, obs.yaw, obs.velocity, obs.position_cov, obs.extent_std,
-                  obs.existence, obs.entropy, obs.mutual_info):
-        per_obstacle = jnp.all(jnp.isfinite(field).reshape(field.shape[0], -1), -1)
-        finite.append(jnp.all(per_obstacle | ~obs.valid))
-    road, goal = problem.road, problem.goal
-    on_road = (goal[0] >= road.x_min) & (goal[0] <= road.x_max) & (goal[1] >= 0.0) & (goal[1] <= road.width)
-    bound_ok = (problem.risk_bound > 0.0) & (problem.risk_bound < 1.0)
-    return jnp.all(jnp.stack(finite)) & on_road & bound_ok
 
 
 def _sanitise(problem: Problem) -> Problem:
@@ -221,7 +204,7 @@ def make_planner(cfg: PlannerConfig, batch_axis: str | None = None) -> Callable[
     does), which makes vmapped plans much cheaper and gives the same results."""
 
     def plan(key: jax.Array, problem: Problem) -> PlanResult:
-        input_ok = _input_ok(problem)
+        input_ok = passes_checks(problem)
         problem = _sanitise(problem)
         tree, start_ok, start_at_goal, stats = grow_tree(key, problem, input_ok, cfg, batch_axis)
         leaf, reached, cost_ub = select_path(tree, problem, cfg)

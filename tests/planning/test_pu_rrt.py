@@ -155,22 +155,47 @@ def test_start_in_collision_is_reported_with_the_start_as_the_only_waypoint(plan
     np.testing.assert_allclose(result.path.states[0], problem.ego_state)
 
 
-def test_goal_outside_the_road_and_nan_inputs_give_invalid_input_and_no_nan(plan):
-    base = make_problem(LANE_CHANGE)
-    cases = {
-        "goal": base.replace(goal=jnp.array([38.0, 20.0])),
-        "obstacles.centre": base.replace(obstacles=base.obstacles.replace(
-            centre=base.obstacles.centre.at[1, 0].set(jnp.nan))),
+def _bad_inputs(base):
+    """One problem per requirement of ``problem_checks``, each violating only it."""
+    obs, road = base.obstacles, base.road
+
+    def obstacle(**fields):
+        return base.replace(obstacles=obs.replace(**fields))
+
+    return {
+        "goal position": base.replace(goal=jnp.array([38.0, 20.0])),
+        "ego_state position": base.replace(ego_state=base.ego_state.at[1].set(-3.0)),
+        "obstacles.centre": obstacle(centre=obs.centre.at[1, 0].set(jnp.nan)),
         "ego_cov": base.replace(ego_cov=base.ego_cov.at[0, 0].set(jnp.inf)),
         "risk_bound": base.replace(risk_bound=jnp.asarray(1.5)),  # 1 - p_safe must be a probability
+        "goal_radius": base.replace(goal_radius=jnp.asarray(0.0)),
+        "ego_half_extent": base.replace(ego_half_extent=jnp.array([2.25, -0.9])),
+        "road.lane_width": base.replace(road=road.replace(lane_width=jnp.asarray(-3.6))),
+        "road.num_lanes": base.replace(road=road.replace(num_lanes=jnp.asarray(0, jnp.int32))),
+        "road.x_max": base.replace(road=road.replace(x_max=jnp.asarray(-40.0))),
+        "obstacles.half_extent": obstacle(half_extent=obs.half_extent.at[0].set(jnp.array([-2.0, 0.85]))),
+        "obstacles.extent_std": obstacle(extent_std=obs.extent_std.at[2, 1].set(-0.1)),
+        "obstacles.existence": obstacle(existence=obs.existence.at[0].set(1.5)),
+        "obstacles.entropy": obstacle(entropy=obs.entropy.at[0].set(-0.1)),
+        "obstacles.mutual_info": obstacle(mutual_info=obs.mutual_info.at[0].set(-0.1)),
+        "obstacles.age": obstacle(age=obs.age.at[0].set(-1.0)),
+        "obstacles.position_cov": obstacle(position_cov=obs.position_cov.at[0].set(-4.0 * jnp.eye(2))),
+        "ego_cov ": base.replace(ego_cov=-jnp.eye(3)),  # not PSD (the trailing space keeps the key apart)
     }
-    for field, problem in cases.items():
+
+
+def test_every_problem_validate_problem_rejects_is_invalid_input_for_the_jitted_planner(plan):
+    """Bad values that would otherwise plan (a negative half-extent gave REACHED through
+    the true box, ``position_cov = -4 I`` a risk of 0): INVALID_INPUT, an empty path with
+    no NaN, and ``validate_problem`` names the field."""
+    base = make_problem(LANE_CHANGE)
+    for field, problem in _bad_inputs(base).items():
         result = plan(jax.random.key(0), problem)
         assert int(result.status) == PlanResult.INVALID_INPUT, field
         assert int(result.path.length) == 0
         for leaf in jax.tree.leaves(result.path):
             assert np.isfinite(np.asarray(leaf, float)).all(), field
-        with pytest.raises(ProblemError, match=field.replace(".", r"\.")):
+        with pytest.raises(ProblemError, match=field.strip().replace(".", r"\.")):
             validate_problem(problem)
     # A NaN in an unused obstacle slot is harmless.
     padded = base.replace(obstacles=base.obstacles.replace(centre=base.obstacles.centre.at[5].set(jnp.nan)))
@@ -178,17 +203,13 @@ def test_goal_outside_the_road_and_nan_inputs_give_invalid_input_and_no_nan(plan
     assert int(plan(jax.random.key(0), padded).status) == PlanResult.REACHED
 
 
-def test_validate_problem_names_bad_covariances_and_sizes():
+def test_validate_problem_names_the_slot_and_value():
     base = make_problem(LANE_CHANGE)
-    with pytest.raises(ProblemError, match="ego_cov"):
-        validate_problem(base.replace(ego_cov=-jnp.eye(3)))
-    with pytest.raises(ProblemError, match="position_cov"):
+    with pytest.raises(ProblemError, match=r"obstacles\.position_cov\[0\] = \[\[.*\]\] is not symmetric"):
         validate_problem(base.replace(obstacles=base.obstacles.replace(
             position_cov=base.obstacles.position_cov.at[0, 0, 1].set(1.0))))
-    with pytest.raises(ProblemError, match="goal_radius"):
+    with pytest.raises(ProblemError, match=r"goal_radius = 0\.0 must be positive"):
         validate_problem(base.replace(goal_radius=jnp.asarray(0.0)))
-    with pytest.raises(ProblemError, match="ego_state position"):
-        validate_problem(base.replace(ego_state=base.ego_state.at[1].set(-3.0)))
     validate_problem(base)
 
 
