@@ -68,6 +68,7 @@ class PerceptionConfig:
     position_std: float = 0.3  # ground_truth: m, isotropic centre std
     extent_std: float = 0.1  # ground_truth: m, boundary std
     association_radius: float = 2.5  # m, a detection takes the velocity of a true vehicle this close
+    memory: float = 1.0  # s an earlier belief that no current one holds is kept (remember; 0: none)
 
     def __post_init__(self):
         check_fields(self, [
@@ -77,6 +78,7 @@ class PerceptionConfig:
             (self.num_false_positives >= 0, "num_false_positives", "must be >= 0"),
             (self.neighbours > 0, "neighbours", "must be positive"),
             (self.association_radius >= 0.0, "association_radius", "must be >= 0"),
+            (self.memory >= 0.0, "memory", "must be >= 0"),
         ])  # fmt: skip
 
 
@@ -154,8 +156,30 @@ def belief_from_detections(
         entropy=flat(det.entropy),
         mutual_info=flat(det.mutual_info),
         valid=flat(det.valid & (det.box[..., 0] >= 0.0)),
+        age=flat(jnp.zeros_like(det.score)),
     )
     return pack_nearest(belief, cfg.num_obstacles, ego_pose[:2])
+
+
+def remember(current: ObstacleBelief, previous: ObstacleBelief, elapsed: jax.Array | float, ego_xy: jax.Array,
+             cfg: PerceptionConfig) -> ObstacleBelief:
+    """The beliefs of a cycle: this frame's ``current [K]`` and those of the ``previous``
+    cycle's beliefs ``[K]`` (``elapsed`` s ago) that no current belief holds, as a
+    tracker coasts a track through missed detections: each moved on with its velocity,
+    its ``age`` grown by ``elapsed`` (the planner's prediction variance counts from when
+    it was perceived, ``risk.pose_checks``), kept while its age is at most
+    ``cfg.memory`` s. A current belief holds a previous one when its centre lies within
+    ``cfg.association_radius`` of the moved centre. Packed nearest to ``ego_xy [2]``
+    first into ``K`` slots (``pack_nearest``). The sensor views' seam beside the ego
+    (``VIEW_YAWS``), occlusion and the detector's misses otherwise make a vehicle the
+    ego was driving beside vanish for a cycle."""
+    centre = previous.centre + previous.velocity * elapsed
+    gap = jnp.linalg.norm(centre[:, None, :] - current.centre[None, :, :], axis=-1)  # [K, K]
+    held = jnp.any(current.valid[None, :] & (gap <= cfg.association_radius), axis=1)
+    age = previous.age + elapsed
+    carried = previous.replace(centre=centre, age=age, valid=previous.valid & ~held & (age <= cfg.memory))
+    both = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), current, carried)
+    return pack_nearest(both, current.valid.shape[0], ego_xy)
 
 
 def make_perceive(

@@ -20,7 +20,6 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxav.closed_loop import rollout
-from jaxav.planning.problem import problem_with_beliefs
 from jaxav.planning.pu_rrt import make_replanner
 from jaxav.planning.types import Path
 from jaxav.sim import env, traffic
@@ -44,7 +43,8 @@ class Replay:
 def replay(cfg: rollout.ClosedLoopConfig, perceive: rollout.Perceive, key: jax.Array,
            scenario: Scenario) -> Replay:
     """Episode ``key`` from ``scenario`` (unbatched) with its traffic and its cycles' trees."""
-    episode = jax.jit(rollout.make_episode(cfg, perceive))(key, scenario, rollout.risk_bound_of(cfg.planner.p_safe))
+    bound = rollout.risk_bound_of(cfg.planner.p_safe)
+    episode = jax.jit(rollout.make_episode(cfg, perceive))(key, scenario, bound)
     steps = cfg.replan_every
     ego = episode.ego
 
@@ -65,7 +65,7 @@ def replay(cfg: rollout.ClosedLoopConfig, perceive: rollout.Perceive, key: jax.A
                              done=jnp.asarray(False), clearance=jnp.asarray(jnp.inf),
                              distance_travelled=jnp.asarray(0.0))
         belief = jax.tree.map(lambda x: x[c], episode.beliefs)
-        result = replan(k_plan, problem_with_beliefs(state.scenario, cfg.planner, belief), previous)
+        result = replan(k_plan, rollout.cycle_problem(state.scenario, belief, bound, cfg), previous)
         previous = result.path
         paths.append(result.path)
         trees.append(result.tree)

@@ -2,7 +2,9 @@
 
 One episode of ``ClosedLoopConfig.env.max_steps`` steps runs ``num_cycles`` planning
 cycles. Each cycle perceives the current ground truth (``jaxav.closed_loop.perceive``),
-builds the planning problem from the true ego state (localisation covariance
+keeps the previous cycle's beliefs that this frame does not hold for up to
+``PerceptionConfig.memory`` s (``perceive.remember``: a tracker coasting through
+misses), builds the planning problem from the true ego state (localisation covariance
 ``planner.initial_cov``), replans with ``make_replanner`` (keeping the rest of the
 previous path when it is still better), then tracks the reference path for
 ``replan_every`` steps (0.5 s) of ``jaxav.sim.env.step`` with the controller ``track``
@@ -42,7 +44,7 @@ from flax import struct
 from jax.sharding import Mesh, PartitionSpec
 
 from jaxav import geometry
-from jaxav.closed_loop.perceive import PerceptionConfig
+from jaxav.closed_loop.perceive import PerceptionConfig, remember
 from jaxav.config import check_fields
 from jaxav.datatypes import ObstacleBelief, Road
 from jaxav.planning import risk as risk_lib
@@ -51,7 +53,7 @@ from jaxav.planning.problem import problem_with_beliefs
 from jaxav.planning.pu_rrt import make_replanner
 from jaxav.planning.steer import tracking_errors
 from jaxav.planning.stopping import stop_control
-from jaxav.planning.types import Path, PlanResult
+from jaxav.planning.types import Path, PlanResult, Problem
 from jaxav.sim import dynamics, env, escape
 from jaxav.sim.escape import EscapeConfig
 from jaxav.sim.scenario import Scenario
@@ -80,6 +82,8 @@ class ClosedLoopConfig:
     stopping_decel: float = 3.0  # m/s^2, braking towards the end of a path that misses the goal (stop_check off)
     stop_decel: float = 6.0  # m/s^2, braking of the stopping manoeuvre when driven (the planner checks its own)
     group_size: int = 1  # episodes vmapped together (1: a sequential map, best on a CPU)
+    aim_radius: float = 0.6  # m, the goal region each cycle's problem gives the planner: inside env.goal_radius,
+    # so that a path ending at its edge still arrives when the tracker is a few decimetres off
     escape: EscapeConfig = EscapeConfig()  # the oracle of unavoidable starts (jaxav.sim.escape)
 
     def __post_init__(self):
@@ -89,6 +93,8 @@ class ClosedLoopConfig:
             (self.group_size > 0, "group_size", "must be positive"),
             (self.stop_decel >= self.planner.stop_decel, "stop_decel", "must not be below planner.stop_decel"),
             (self.planner.dt == self.env.dt, "planner.dt", f"must equal env.dt={self.env.dt}"),
+            (0.0 < self.aim_radius <= self.env.goal_radius, "aim_radius", f"must lie in (0, env.goal_radius="
+                                                                          f"{self.env.goal_radius}]"),
         ])  # fmt: skip
 
     @property
@@ -264,6 +270,14 @@ def plan_keys(key: jax.Array, cfg: ClosedLoopConfig) -> jax.Array:
     return jax.vmap(lambda k: perceive_and_plan_keys(k)[1])(episode_keys(key, cfg)[1])
 
 
+def cycle_problem(scenario: Scenario, belief: ObstacleBelief, risk_bound: jax.Array, cfg: ClosedLoopConfig
+                  ) -> Problem:
+    """The planning problem of a cycle: the scene now with the cycle's beliefs, the chance
+    bound ``risk_bound`` and the goal region of radius ``cfg.aim_radius``."""
+    problem = problem_with_beliefs(scenario, cfg.planner, belief)
+    return problem.replace(risk_bound=risk_bound, goal_radius=jnp.asarray(cfg.aim_radius, jnp.float32))
+
+
 def make_episode(cfg: ClosedLoopConfig, perceive: Perceive) -> Callable[[jax.Array, Scenario, jax.Array], Episodes]:
     """``episode(key, scenario, risk_bound) -> Episodes``: one episode from ``scenario``
     (module docstring), its motion noise, perception and planning keyed by ``key``,
@@ -293,12 +307,13 @@ def make_episode(cfg: ClosedLoopConfig, perceive: Perceive) -> Callable[[jax.Arr
         return state, rows
 
     def cycle(carry, key, risk_bound):
-        state, previous = carry
+        state, previous, remembered = carry
         k_perceive, k_plan = perceive_and_plan_keys(key)
 
-        def active(state, previous):
-            belief = perceive(k_perceive, state.scenario)
-            problem = problem_with_beliefs(state.scenario, cfg.planner, belief).replace(risk_bound=risk_bound)
+        def active(state, previous, remembered):
+            belief = remember(perceive(k_perceive, state.scenario), remembered, steps * cfg.env.dt,
+                              state.scenario.ego_state[:2], cfg.perception)
+            problem = cycle_problem(state.scenario, belief, risk_bound, cfg)
             result = replan(k_plan, problem, previous)
             # A path that misses the goal is driven at its planned speeds when every node of it
             # can stop safely (stop_check), else brought to rest at its end.
@@ -307,23 +322,26 @@ def make_episode(cfg: ClosedLoopConfig, perceive: Perceive) -> Callable[[jax.Arr
             info = (result.status, result.reused_previous, result.stats.iterations)
             return state, result.path, rows, info, belief
 
-        def skipped(state, previous):
-            shape = jax.eval_shape(perceive, k_perceive, state.scenario)
-            belief = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), shape)
+        def skipped(state, previous, remembered):
+            belief = no_belief(state.scenario)
             state_rows = jnp.broadcast_to(state.scenario.ego_state, (steps, 4))
             rows = (state_rows, jnp.zeros(steps, bool), jnp.zeros(steps), jnp.full(steps, state.clearance))
             info = (jnp.asarray(-1, jnp.int32), jnp.asarray(False), jnp.asarray(0, jnp.int32))
             return state, previous, rows, info, belief
 
-        state, path, rows, info, belief = jax.lax.cond(state.done, skipped, active, state, previous)
-        return (state, path), (rows, info, belief)
+        state, path, rows, info, belief = jax.lax.cond(state.done, skipped, active, state, previous, remembered)
+        return (state, path, belief), (rows, info, belief)
+
+    def no_belief(scenario: Scenario) -> ObstacleBelief:
+        shape = jax.eval_shape(perceive, jax.random.key(0), scenario)
+        return jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), shape)
 
     def episode(key: jax.Array, scenario: Scenario, risk_bound: jax.Array) -> Episodes:
         k_noise, keys = episode_keys(key, cfg)
         start = env.init(scenario, k_noise, cfg.env)
-        (final, _), (rows, info, beliefs) = jax.lax.scan(
-            lambda carry, k: cycle(carry, k, risk_bound), (start, Path.empty(cfg.planner.max_path_len)), keys
-        )
+        (final, _, _), (rows, info, beliefs) = jax.lax.scan(
+            lambda carry, k: cycle(carry, k, risk_bound),
+            (start, Path.empty(cfg.planner.max_path_len), no_belief(scenario)), keys)
         ego, executed, risk, gap = (x.reshape((-1,) + x.shape[2:]) for x in rows)
         last = jnp.maximum(final.step - 1, 0) // steps  # the cycle of the last step taken
         belief = jax.tree.map(lambda x: x[last], beliefs)

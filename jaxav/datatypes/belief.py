@@ -33,6 +33,7 @@ class ObstacleBelief:
     entropy: jax.Array  # [K] nats, predictive entropy (Eq. 8)
     mutual_info: jax.Array  # [K] nats, mutual information (Eq. 9)
     valid: jax.Array  # [K] bool
+    age: jax.Array  # [K] s since the obstacle was last perceived (0: in the current frame; a remembered belief)
 
     def boxes(self, time: jax.Array | float = 0.0) -> jax.Array:
         """Nominal BEV boxes ``[K, 7]`` moved with their velocity to ``time`` (z = 0, h = 1)."""
@@ -85,5 +86,6 @@ def belief_from_boxes(
         entropy=jnp.zeros(v),
         mutual_info=jnp.zeros(v),
         valid=jnp.asarray(valid, bool),
+        age=jnp.zeros(v),
     )
     return pack_nearest(belief, capacity, nearest_to)

@@ -18,7 +18,9 @@ root (a bound on the path's collision probability by Boole: risk allocation) is.
 
 The obstacles move at constant velocity; what that prediction misses (traffic brakes
 and accelerates) enters as a covariance that grows with the horizon along each
-obstacle's heading, ``S_j(t) = S_j + accel_var min(t, T)^4 / 4 u_j u_j^T``
+obstacle's heading, ``S_j(t) = S_j + accel_var min(t, T)^4 / 4 u_j u_j^T`` (``t`` from
+when the obstacle was last perceived: a remembered belief, ``ObstacleBelief.age``, has
+been predicted for its age already)
 (``prediction_variance``; ``PlannerConfig.prediction_accel_std`` and
 ``prediction_horizon``). Stopping the growth at T is a modelling choice, not a
 consequence of the model: the t^4 growth makes every obstacle a wall a few seconds
@@ -75,7 +77,8 @@ def pose_checks(
     ``time`` s (``[]``, or ``[K]`` per obstacle), half-extents ``ego_half [2]``, against
     the kept (``keep [K]``) obstacles moved with their velocity to ``time``, with
     covariances ``obstacle_cov [K, 2, 2]`` grown along each obstacle's heading by the
-    prediction variance ``accel_var min(t, horizon)^4 / 4`` (``prediction_variance``).
+    prediction variance ``accel_var min(t, horizon)^4 / 4`` (``prediction_variance``),
+    ``t`` counted from when the obstacle was last perceived (``time`` plus its ``age``).
 
     Returns ``risk_t []`` (Eq. 22) and ``collision []`` (the nominal boxes overlap;
     touching counts)."""
@@ -93,7 +96,7 @@ def pose_checks(
     m_vo = jnp.abs(-so * dx + co * dy) - ob - (ea * sin_rel + eb * cos_rel)
     m_u, m_v, m_uo, m_vo = jax.lax.optimization_barrier((m_u, m_v, m_uo, m_vo))  # computed once for both uses
     collision = jnp.any(keep & (jnp.maximum(jnp.maximum(m_u, m_v), jnp.maximum(m_uo, m_vo)) <= 0.0))
-    grow = prediction_variance(time, accel_var, horizon)  # [] or [K]
+    grow = prediction_variance(time + obstacles.age, accel_var, horizon)  # [K]: predicted since last perceived
     sxx = obstacle_cov[:, 0, 0] + pose_cov[0, 0] + grow * co * co
     sxy = obstacle_cov[:, 0, 1] + pose_cov[0, 1] + grow * co * so
     syy = obstacle_cov[:, 1, 1] + pose_cov[1, 1] + grow * so * so

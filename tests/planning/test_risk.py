@@ -27,6 +27,7 @@ def random_obstacles(rng, k, near, spread=4.0) -> ObstacleBelief:
         position_cov=jnp.asarray(a @ a.transpose(0, 2, 1) + 0.01 * np.eye(2), jnp.float32),
         extent_std=jnp.asarray(rng.uniform(0.0, 0.3, (k, 2)), jnp.float32),
         existence=jnp.ones(k), entropy=jnp.zeros(k), mutual_info=jnp.zeros(k), valid=jnp.ones(k, bool),
+        age=jnp.zeros(k),
     )
 
 
@@ -165,14 +166,16 @@ def test_misdetection_filter_needs_both_entropy_and_mutual_information(entropy, 
 def test_prediction_growth_is_the_acceleration_variance_along_each_heading():
     """Growth ``accel_var min(t, T)^4 / 4 u u^T`` added to each obstacle's covariance
     gives the SciPy oracle's Eq. 22 with that covariance written out; per-obstacle
-    times ``[K]`` broadcast; frozen after the horizon."""
+    times ``[K]`` broadcast; frozen after the horizon; ``t`` counts from when the
+    obstacle was perceived (a remembered belief's ``age`` added, its position not moved)."""
     rng = np.random.default_rng(3)
     obs = random_obstacles(rng, 4, np.zeros(2), spread=6.0)
     s_j = np.asarray(risk.obstacle_covariance(obs, PlannerConfig()), float)
     pose, pose_cov = np.array([0.3, -0.2, 0.4]), 0.05 * np.eye(3)
     accel_var, horizon = 0.3**2, 2.5
-    for time in (0.7, 2.0, 4.0):
-        g = accel_var * min(time, horizon) ** 4 / 4
+    for time, age in ((0.7, 0.0), (2.0, 0.0), (4.0, 0.0), (0.7, 0.5), (1.5, 1.0)):
+        obs = obs.replace(age=jnp.full(4, age))
+        g = accel_var * min(time + age, horizon) ** 4 / 4
         u = np.stack([np.cos(np.asarray(obs.yaw, float)), np.sin(np.asarray(obs.yaw, float))], -1)
         want = scipy_risk(pose, pose_cov, time, obs, s_j + g * np.einsum("ki,kj->kij", u, u))
         got, _ = risk.pose_checks(jnp.asarray(pose, jnp.float32), jnp.asarray(pose_cov, jnp.float32),
