@@ -36,6 +36,7 @@ import os
 import pathlib
 import shutil
 import typing
+import warnings
 from typing import Any
 
 import jax
@@ -54,6 +55,20 @@ _MAX_LISTED = 5  # differences listed in a structure error
 
 class CheckpointError(ValueError):
     """A checkpoint that is missing, unreadable, or does not fit its target."""
+
+
+class CorruptCheckpointError(CheckpointError):
+    """A checkpoint whose files do not read back (truncated, emptied, overwritten)."""
+
+
+# What orbax and tensorstore raise for files that do not read back (OUT_OF_RANGE is a
+# ValueError, an empty _METADATA a JSONDecodeError, a missing file FileNotFoundError).
+_READ_ERRORS = (Exception,)  # orbax raises a bare Exception for an unreadable array
+
+
+def _unreadable(where: str | os.PathLike, error: BaseException) -> CorruptCheckpointError:
+    first = str(error).strip().splitlines()[0] if str(error).strip() else ""
+    return CorruptCheckpointError(f"{where}: unreadable ({type(error).__name__}: {first[:200]})")
 
 
 # ----------------------------------------------------------------------------- configurations
@@ -205,15 +220,44 @@ def restore(
     where = pathlib.Path(mngr.directory) / str(step)
     if step not in mngr.all_steps():
         raise CheckpointError(f"{where}: no such checkpoint (steps: {list(mngr.all_steps()) or 'none'})")
-    stored = mngr.item_metadata(step)[STATE_ITEM]
+    try:
+        stored = mngr.item_metadata(step)[STATE_ITEM]
+    except _READ_ERRORS as e:
+        raise _unreadable(where, e) from e
     if stored is None:
-        raise CheckpointError(f"{where}/{STATE_ITEM}: missing or unreadable")
+        raise CorruptCheckpointError(f"{where}/{STATE_ITEM}: missing or unreadable")
     check_structure(str(where), stored.tree, target)
     args = ocp.args.Composite(
         **{STATE_ITEM: ocp.args.StandardRestore(_abstract(target, sharding)), META_ITEM: ocp.args.JsonRestore()}
     )
-    out = mngr.restore(step, args=args)
+    try:
+        out = mngr.restore(step, args=args)
+    except _READ_ERRORS as e:
+        raise _unreadable(where, e) from e
     return out[STATE_ITEM], out[META_ITEM]
+
+
+def restore_newest(
+    mngr: ocp.CheckpointManager, target_of: typing.Callable[[int], Any], sharding: jax.sharding.Sharding | None = None,
+) -> tuple[Any, dict[str, Any], int] | None:
+    """``(state, metadata, step)`` of the newest step that restores (``restore`` into
+    ``target_of(step)``), or ``None`` when no step does. A step whose files do not read
+    back is moved aside to ``DIR/<step>.corrupt`` (kept for inspection, out of the
+    manager's way) with a warning that names it and why; a step that reads but does not
+    fit its target is an error, as in ``restore``."""
+    for step in sorted(mngr.all_steps(), reverse=True):
+        try:
+            state, meta = restore(mngr, step, target_of(step), sharding)
+        except CorruptCheckpointError as e:
+            where = pathlib.Path(mngr.directory) / str(step)
+            aside = where.with_name(f"{step}.corrupt")
+            shutil.rmtree(aside, ignore_errors=True)
+            where.rename(aside)
+            mngr.reload()
+            warnings.warn(f"{e}; skipped, moved to {aside}", stacklevel=2)
+            continue
+        return state, meta, step
+    return None
 
 
 def metadata(mngr: ocp.CheckpointManager, step: int) -> dict[str, Any]:
@@ -295,9 +339,15 @@ def load_model(path: str | os.PathLike) -> nnx.Module:
     if not params.is_dir():
         raise CheckpointError(f"{params}: missing; {path} holds no parameters")
     with ocp.StandardCheckpointer() as checkpointer:
-        stored = checkpointer.metadata(params).item_metadata
+        try:
+            stored = checkpointer.metadata(params).item_metadata
+        except _READ_ERRORS as e:
+            raise _unreadable(params, e) from e
         if stored is None:
-            raise CheckpointError(f"{params}: not an orbax checkpoint")
+            raise CorruptCheckpointError(f"{params}: not an orbax checkpoint")
         check_structure(str(params), stored.tree, target)
-        state = checkpointer.restore(params, target)
+        try:
+            state = checkpointer.restore(params, target)
+        except _READ_ERRORS as e:
+            raise _unreadable(params, e) from e
     return nnx.merge(graphdef, state)

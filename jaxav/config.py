@@ -36,10 +36,16 @@ def load_config(path: str | pathlib.Path) -> Any:
     path = pathlib.Path(path)
     if not path.is_file():
         raise ConfigError(f"{path}: configuration file not found")
+    if path.suffix != ".py":
+        raise ConfigError(f"{path}: a configuration is a Python file defining get_config(), not "
+                          f"{path.suffix or 'a file without suffix'}")
     spec = importlib.util.spec_from_file_location(f"jaxav_config_{path.stem}", path)
     module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    if not hasattr(module, "get_config"):
+    try:
+        spec.loader.exec_module(module)
+    except Exception as e:  # the file's own error, shown as one line naming it
+        raise ConfigError(f"{path}: {type(e).__name__}: {e}") from e
+    if not callable(getattr(module, "get_config", None)):
         raise ConfigError(f"{path}: defines no get_config() function")
     return module.get_config()
 

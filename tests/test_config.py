@@ -1,5 +1,7 @@
 """Configuration files and overrides."""
 
+import pathlib
+
 import pytest
 
 from jaxav.config import ConfigError, apply_overrides, load_config
@@ -65,6 +67,12 @@ def test_missing_config_file(tmp_path):
     (tmp_path / "empty.py").write_text("x = 1\n")
     with pytest.raises(ConfigError, match="get_config"):
         load_config(tmp_path / "empty.py")
+    readme = pathlib.Path(__file__).resolve().parents[1] / "README.md"  # gave AttributeError: 'NoneType' ... 'loader'
+    with pytest.raises(ConfigError, match=r"README\.md: a configuration is a Python file defining get_config\(\)"):
+        load_config(readme)
+    (tmp_path / "broken.py").write_text("def get_config(:\n")
+    with pytest.raises(ConfigError, match=r"broken\.py: SyntaxError"):
+        load_config(tmp_path / "broken.py")
 
 
 @pytest.mark.parametrize(

@@ -46,6 +46,15 @@ def test_closed_loop_main_job_writes_the_tables_and_figures_and_resumes(tmp_path
     assert main(["--config", "configs/eval/tiny.py", "--out", str(tmp_path)]) == 0
     assert made == [] and (tmp_path / "table.md").read_text() == table
 
+    # A truncated chunk (a full disk, a copy cut short) is computed again, and said so.
+    monkeypatch.undo()
+    broken = sorted((tmp_path / "chunks").glob("t1-pu_rrt-*.npz"))[0]
+    broken.write_bytes(broken.read_bytes()[:1000])
+    capsys.readouterr()
+    assert main(["--config", "configs/eval/tiny.py", "--out", str(tmp_path)]) == 0
+    assert f"{broken}: unreadable (BadZipFile" in capsys.readouterr().out
+    assert (tmp_path / "table.md").read_text() == table
+
 
 def test_chunk_files_are_named_by_the_computation_and_its_inputs():
     cfg = load_config("configs/eval/tiny.py")

@@ -12,10 +12,12 @@ from __future__ import annotations
 import argparse
 import sys
 
+from jaxav import checkpoint
 from jaxav.config import ConfigError
+from jaxav.data.kitti import KittiFormatError
 from train import config as config_lib
 from train.log import to_json
-from train.trainer import train_and_evaluate
+from train.trainer import TrainingError, train_and_evaluate
 
 SUMMARY = ("ap/bev@0.7/moderate", "ap/3d@0.7/moderate", "coverage_2sigma/mean")  # printed at the end
 
@@ -30,7 +32,10 @@ def main(argv: list[str] | None = None) -> int:
         cfg = config_lib.load(args.config, args.set)
     except ConfigError as e:
         parser.error(str(e))
-    results = train_and_evaluate(cfg, args.workdir)
+    try:
+        results = train_and_evaluate(cfg, args.workdir)
+    except (TrainingError, KittiFormatError, checkpoint.CheckpointError) as e:
+        parser.exit(1, f"python -m train: error: {e}\n")
     print(to_json({k: results[k] for k in SUMMARY if k in results}))
     return 0
 

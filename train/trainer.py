@@ -47,6 +47,7 @@ CHECKPOINT_DIR = "checkpoints"
 EVAL_FILE = "eval.json"
 MODEL_DIR = "model"
 EVAL_STREAM = 2  # fold_in(key(seed), EVAL_STREAM) keys the evaluation's dropout passes
+FINITE = ("loss", "grad_norm")  # metrics that must stay finite: a run stops at the first step where one is not
 # TrainConfig fields that may change when a run resumes: they do not change the result.
 BOOKKEEPING = frozenset(
     {"checkpoint_every", "keep_checkpoints", "log_every", "eval_every", "eval_frames", "eval_batch_size", "prefetch"}
@@ -113,9 +114,31 @@ def _prefetch(iterator: Iterator[Any], size: int) -> Iterator[Any]:
         stop.set()
 
 
-def _mean(history: list[dict[str, jax.Array]]) -> dict[str, float]:
-    """The mean of each scalar over the steps of ``history`` (a host sync)."""
+class TrainingError(RuntimeError):
+    """A run that cannot go on (a non-finite loss or gradient); the message names the
+    step, its frames and the last checkpoint, which is left intact."""
+
+
+def _checked(history: list[dict[str, jax.Array]], frames: list[np.ndarray], first: int, run: Run,
+             mngr: ocp.CheckpointManager) -> list[dict[str, float]]:
+    """``history`` on the host (a sync): the steps after the ``first`` steps of the run,
+    on the batches of the frame ids ``frames``; raises ``TrainingError`` at the first step
+    whose loss or gradient norm is not finite (numbered as in ``metrics.jsonl``), before
+    anything of it is logged or saved."""
     host = jax.device_get(history)
+    for i, h in enumerate(host):
+        bad = {k: float(h[k]) for k in FINITE if k in h and not np.isfinite(h[k])}
+        if bad:
+            last = checkpoint.latest_step(mngr)
+            kept = (f"the last checkpoint, step {last} in {run.workdir / CHECKPOINT_DIR}, is intact" if last is not None
+                    else f"no checkpoint was written in {run.workdir / CHECKPOINT_DIR}")
+            raise TrainingError(f"step {first + i + 1}: non-finite {bad} on the {run.cfg.data.source} frames "
+                                f"{sorted(int(f) for f in frames[i])}; {kept}")
+    return host
+
+
+def _mean(host: list[dict[str, float]]) -> dict[str, float]:
+    """The mean of each scalar over the steps of ``host`` (``_checked``)."""
     return {k: float(np.mean([h[k] for h in host])) for k in host[0]}
 
 
@@ -138,18 +161,22 @@ class Run:
 
 
 def _start(run: Run, mngr: ocp.CheckpointManager) -> tuple[step_lib.TrainState, int, float]:
-    """``(state, first step, training seconds so far)``: the newest checkpoint's, or a
-    fresh initialisation."""
+    """``(state, first step, training seconds so far)``: the newest checkpoint that
+    restores (an unreadable one is moved aside with a warning, ``checkpoint.restore_newest``),
+    or a fresh initialisation."""
     cfg = run.cfg
-    start = checkpoint.latest_step(mngr)
-    if start is None:
+
+    def target_of(step: int) -> step_lib.TrainState:
+        previous = schedule.phase_at(run.plan, step - 1)  # the phase whose optimiser state was saved
+        abstract_opt = jax.eval_shape(lambda p: step_lib.init_opt_state(cfg, previous, p), run.abstract_params)
+        return step_lib.TrainState(params=run.abstract_params, opt_state=abstract_opt)
+
+    restored = checkpoint.restore_newest(mngr, target_of, run.parallel.replicated)  # skips unreadable steps
+    if restored is None:
         params = step_lib.init_params(cfg.model, cfg.seed)
         state = step_lib.TrainState(params=params, opt_state=step_lib.init_opt_state(cfg, run.plan[0], params))
         return run.parallel.put_replicated(state), 0, 0.0
-    previous = schedule.phase_at(run.plan, start - 1)  # the phase whose optimiser state was saved
-    abstract_opt = jax.eval_shape(lambda p: step_lib.init_opt_state(cfg, previous, p), run.abstract_params)
-    target = step_lib.TrainState(params=run.abstract_params, opt_state=abstract_opt)
-    state, meta = checkpoint.restore(mngr, start, target, run.parallel.replicated)
+    state, meta, start = restored
     _check_same_run(cfg, meta, run.workdir / CHECKPOINT_DIR / str(start))
     return state, start, meta["train_time_s"]
 
@@ -166,6 +193,7 @@ def _train(
     bar = tqdm(total=run.total, initial=start, unit="step", dynamic_ncols=True)
     steps: dict[str, Any] = {}
     history: list[dict[str, jax.Array]] = []
+    frames: list[np.ndarray] = []  # the frame ids of each step's batch in history
     interval = 0.0  # seconds of the steps in history
     results = None
     try:
@@ -178,24 +206,28 @@ def _train(
             if phase.name not in steps:
                 steps[phase.name] = step_lib.make_train_step(run.graphdef, cfg, phase, parallel)
             bar.set_description(phase.name)
-            batch = parallel.put_batch(next(stream))
-            state, metrics = steps[phase.name](state, batch, step_lib.step_key(cfg.seed, k))
+            batch = next(stream)
+            frames.append(batch.frame_id)
+            state, metrics = steps[phase.name](state, parallel.put_batch(batch), step_lib.step_key(cfg.seed, k))
             history.append(metrics)
             done = k + 1
             if done % cfg.log_every == 0 or done == phase.end:
-                scalars = _mean(history)
+                scalars = _mean(_checked(history, frames, done - len(history), run, mngr))
                 seconds = interval + time.perf_counter() - tick
                 lr = float(schedule.learning_rate(cfg, phase)(k - phase.start))
                 log.write(done, {"phase": phase.name, **scalars, "lr": lr, "steps_per_s": len(history) / seconds})
                 bar.set_postfix(loss=f"{scalars['loss']:.4f}", lr=f"{lr:.2e}")
-                history, interval, train_time, tick = [], 0.0, train_time + seconds, time.perf_counter()
+                history, frames, interval, train_time, tick = [], [], 0.0, train_time + seconds, time.perf_counter()
+            saving = mngr.should_save(done) or done == run.total
+            if history and (saving or (cfg.eval_every and done % cfg.eval_every == 0)):
+                _checked(history, frames, done - len(history), run, mngr)  # nothing non-finite is evaluated or saved
             if (cfg.eval_every and done % cfg.eval_every == 0) or done == run.total:
                 # Before the checkpoint, so that a run resumed from it has this record.
                 interval += time.perf_counter() - tick
                 results = _evaluate(run, state)
                 log.write(done, results, prefix="val")
                 tick = time.perf_counter()
-            if mngr.should_save(done) or done == run.total:
+            if saving:
                 meta = {
                     "step": done,
                     "phase": phase.name,

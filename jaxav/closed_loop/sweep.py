@@ -34,6 +34,7 @@ import hashlib
 import json
 import pathlib
 import time
+import zipfile
 
 import jax
 import jax.numpy as jnp
@@ -146,6 +147,18 @@ def _runs(cfg: EvalConfig) -> list[tuple[str, PlannerConfig, int]]:
     return runs
 
 
+def _saved_chunk(path: pathlib.Path, bar: tqdm) -> tuple[rollout.Episodes, dict[str, float]] | None:
+    """The episodes and extras of the chunk saved at ``path``, or None when there is none
+    or it does not read back whole (a truncated or foreign file: recomputed, and said)."""
+    if not path.is_file():
+        return None
+    try:
+        return rollout.load_episodes(path)
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as e:
+        bar.write(f"{path}: unreadable ({type(e).__name__}: {e}); computing it again")
+        return None
+
+
 def run_sweep(cfg: EvalConfig, model_dir: str | pathlib.Path | None, out: str | pathlib.Path,
         progress: bool = True) -> dict:
     """Runs the evaluation (module docstring) and writes its outputs under ``out``."""
@@ -173,8 +186,9 @@ def run_sweep(cfg: EvalConfig, model_dir: str | pathlib.Path | None, out: str | 
         for c in range(0, cfg.episodes, cfg.chunk):
             part = jax.tree.map(lambda x: x[c:c + cfg.chunk], sets[index])
             path = out / chunk_path(name, label, c, *part, planner.p_safe, computation)
-            if path.is_file():
-                ep, extra = rollout.load_episodes(path)
+            ep = _saved_chunk(path, bar)
+            if ep is not None:
+                ep, extra = ep
             else:
                 start = time.perf_counter()
                 ep = jax.tree.map(np.asarray, run(*part, p_safe=planner.p_safe))

@@ -79,6 +79,8 @@ class DataConfig:
 
     source: str = "simulated"  # 'simulated' (on the fly) or 'kitti' (a KITTI-layout directory)
     root: str = ""  # kitti: a dataset dir holding training/ (and ImageSets/), or a split dir holding velodyne/
+    nonfinite_points: str = "error"  # kitti: points holding NaN or inf are an error naming the file, or "drop"
+    label_column16: str = "score"  # kitti: the 16th label field is a detection score, or "ignore" (another tool's)
     sim: generate.GenerateConfig = generate.GenerateConfig(
         scenario=scenario_lib.ScenarioConfig(), lidar=lidar.LidarConfig.hdl64()
     )  # simulated: scenario and sensor
@@ -102,6 +104,8 @@ class DataConfig:
         lo, hi = self.point_range[:3], self.point_range[3:]
         checks = [
             (self.source in SOURCES, "source", f"must be one of {SOURCES}"),
+            (self.nonfinite_points in kitti.NON_FINITE, "nonfinite_points", f"must be one of {kitti.NON_FINITE}"),
+            (self.label_column16 in kitti.LABEL_COLUMN16, "label_column16", f"must be one of {kitti.LABEL_COLUMN16}"),
             (self.sim_frames > 0, "sim_frames", "must be positive"),
             (self.num_points > 0, "num_points", "must be positive"),
             (self.max_boxes > 0, "max_boxes", "must be positive"),
@@ -148,12 +152,14 @@ class KittiSource:
 
     root: pathlib.Path  # holds velodyne/, calib/ and (except for a testing split) label_2/
     names: tuple[str, ...]  # 6-digit frame ids
+    nonfinite: str = "error"  # points holding NaN or inf: an error naming the file, or "drop" (kitti.read_velodyne)
+    column16: str = "score"  # the 16th label field: a detection score, or "ignore" (kitti.read_labels)
 
     def __len__(self) -> int:
         return len(self.names)
 
     def frame(self, index: int) -> Frame:
-        f = kitti.load_frame(self.root, self.names[index])
+        f = kitti.load_frame(self.root, self.names[index], self.nonfinite, self.column16)
         return Frame(
             frame_id=int(self.names[index]),
             points=f.points,
@@ -190,7 +196,8 @@ class SimulatedSource:
         )
 
 
-def kitti_source(root: str | os.PathLike, split: str) -> KittiSource:
+def kitti_source(root: str | os.PathLike, split: str, nonfinite: str = "error", column16: str = "score"
+                 ) -> KittiSource:
     """The ``split`` ('train', 'val' or 'all') of a KITTI-layout directory: ``root`` is
     either a dataset directory holding ``training/`` or a split directory holding
     ``velodyne/``; split lists are read from ``ImageSets/`` next to the split directory
@@ -206,7 +213,7 @@ def kitti_source(root: str | os.PathLike, split: str) -> KittiSource:
         raise kitti.KittiFormatError(f"{split_dir / kitti.VELODYNE_DIR}: no frames (no NNNNNN.bin files)")
     image_sets = split_dir.parent / IMAGE_SETS
     if split == "all" or not image_sets.is_dir():
-        return KittiSource(split_dir, tuple(available))
+        return KittiSource(split_dir, tuple(available), nonfinite, column16)
     list_path = image_sets / f"{split}.txt"
     if not list_path.is_file():
         raise kitti.KittiFormatError(f"{list_path}: no such split list (its folder {image_sets} exists)")
@@ -216,7 +223,7 @@ def kitti_source(root: str | os.PathLike, split: str) -> KittiSource:
             path = kitti.frame_paths(split_dir, name)[sub]
             if not path.is_file():
                 raise kitti.KittiFormatError(f"{list_path}: frame {name} is listed but {path} does not exist")
-    return KittiSource(split_dir, names)
+    return KittiSource(split_dir, names, nonfinite, column16)
 
 
 def simulated_source(config: generate.GenerateConfig, seed: int, num_frames: int, split: str) -> SimulatedSource:
@@ -236,7 +243,7 @@ def make_source(cfg: DataConfig, split: str) -> Source:
     if cfg.source == "kitti":
         if not cfg.root:
             raise ValueError("DataConfig.root='': must name a directory when source='kitti'")
-        return kitti_source(cfg.root, split)
+        return kitti_source(cfg.root, split, cfg.nonfinite_points, cfg.label_column16)
     return simulated_source(cfg.sim, cfg.sim_seed, cfg.sim_frames, split)
 
 

@@ -5,7 +5,7 @@ A split directory ``root`` (e.g. ``.../kitti/training``) holds, per frame ``0001
     root/velodyne/000123.bin  float32 little-endian (x, y, z, intensity) per point
     root/label_2/000123.txt   one object per line (absent in the testing split)
     root/calib/000123.txt     'KEY: v1 v2 ...' lines: P0-P3, R0_rect, Tr_velo_to_cam,
-                              Tr_imu_to_velo
+                              Tr_imu_to_velo (only R0_rect and Tr_velo_to_cam required)
 
 A label line has 15 fields, 16 for detections::
 
@@ -30,6 +30,7 @@ import dataclasses
 import os
 import pathlib
 import re
+import warnings
 
 import numpy as np
 
@@ -62,24 +63,36 @@ class KittiFormatError(ValueError):
     """A KITTI file that is missing or malformed; the message names the file."""
 
 
+REQUIRED_CALIB = ("R0_rect", "Tr_velo_to_cam")  # what the LiDAR <-> camera box conversion needs
+LABEL_COLUMN16 = ("score", "ignore")  # the 16th label field: a detection score in [0, 1], or something else
+
+
 @dataclasses.dataclass(frozen=True, eq=False)
 class Calibration:
-    """The matrices of one KITTI calibration file (float64)."""
+    """The matrices of one KITTI calibration file (float64). Only ``REQUIRED_CALIB`` must
+    be present; the others are ``None`` when a file (another tool's export) lacks them,
+    and keys the format does not name are kept as written in ``extra``."""
 
-    P0: np.ndarray  # [3, 4] projection of the left grey camera (rectified frame -> pixels)
-    P1: np.ndarray  # [3, 4] right grey camera
-    P2: np.ndarray  # [3, 4] left colour camera (the one label_2 refers to)
-    P3: np.ndarray  # [3, 4] right colour camera
     R0_rect: np.ndarray  # [3, 3] camera -> rectified camera
     Tr_velo_to_cam: np.ndarray  # [3, 4] velodyne -> (unrectified) camera
-    Tr_imu_to_velo: np.ndarray  # [3, 4] IMU -> velodyne
+    P0: np.ndarray | None = None  # [3, 4] projection of the left grey camera (rectified frame -> pixels)
+    P1: np.ndarray | None = None  # [3, 4] right grey camera
+    P2: np.ndarray | None = None  # [3, 4] left colour camera (the one label_2 refers to)
+    P3: np.ndarray | None = None  # [3, 4] right colour camera
+    Tr_imu_to_velo: np.ndarray | None = None  # [3, 4] IMU -> velodyne
+    extra: tuple[tuple[str, str], ...] = ()  # (key, the text after its colon) of other keys, in file order
 
     def __post_init__(self):
         for key, shape in CALIB_SHAPES.items():
+            if getattr(self, key) is None:
+                if key in REQUIRED_CALIB:
+                    raise KittiFormatError(f"calibration {key}: required (the box conversion uses it)")
+                continue
             value = np.array(getattr(self, key), dtype=np.float64)
             if value.shape != shape:
                 raise KittiFormatError(f"calibration {key}: expected shape {shape}, got {value.shape}")
             object.__setattr__(self, key, value)
+        object.__setattr__(self, "extra", tuple((str(k), str(v)) for k, v in self.extra))
 
     @property
     def velo_to_rect(self) -> np.ndarray:
@@ -223,18 +236,73 @@ def _fmt(value: float) -> str:
 # ----------------------------------------------------------------------------- velodyne
 
 
-def read_velodyne(path: PathLike) -> np.ndarray:
-    """Points ``[N, 4]`` float32 (x, y, z, intensity) of a velodyne ``.bin`` file."""
+MAX_COORDINATE = 500.0  # m; an automotive LiDAR return lies closer (KITTI's reach 120 m)
+INTENSITY_RANGE = (0.0, 1.0)  # KITTI's reflectance
+NON_FINITE = ("error", "drop")  # what read_velodyne does with points holding NaN or inf
+_OTHER_LAYOUTS = (("big-endian float32 (x, y, z, intensity)", ">f4", 4), ("float64 (x, y, z, intensity)", "<f8", 4),
+                  ("float32 (x, y, z) without intensity", "<f4", 3))
+
+
+def _implausible(points: np.ndarray) -> str:
+    """Why ``points [N, 4 or 3]`` (finite) cannot be a LiDAR scan in KITTI's layout, or ''."""
+    if points.size and np.abs(points[:, :3]).max() > MAX_COORDINATE:
+        far = np.abs(points[:, :3]).max()
+        return f"coordinates up to {far:.3g} m (a LiDAR return lies within {MAX_COORDINATE:g} m)"
+    if points.shape[1] == 4 and points.size:
+        low, high = float(points[:, 3].min()), float(points[:, 3].max())
+        if low < INTENSITY_RANGE[0] or high > INTENSITY_RANGE[1]:
+            hint = "; 8-bit intensities? divide them by 255" if low >= 0.0 and high <= 255.0 else ""
+            return f"intensity in [{low:.3g}, {high:.3g}], outside KITTI's [0, 1]{hint}"
+    return ""
+
+
+def _likely_layout(raw: bytes) -> str:
+    """The other common point layout that ``raw`` reads as plausibly, as an error hint."""
+    for name, dtype, columns in _OTHER_LAYOUTS:
+        width = np.dtype(dtype).itemsize * columns
+        if len(raw) % width:
+            continue
+        with np.errstate(all="ignore"):
+            points = np.frombuffer(raw, dtype=dtype).reshape(-1, columns)
+        if len(points) and np.isfinite(points).all() and not _implausible(points):
+            return f"; the bytes read plausibly as {name}: convert the file to float32 little-endian x, y, z, intensity"
+    return ""
+
+
+def read_velodyne(path: PathLike, nonfinite: str = "error") -> np.ndarray:
+    """Points ``[N, 4]`` float32 (x, y, z, intensity) of a velodyne ``.bin`` file.
+
+    Points with a NaN or infinite value are an error naming the file and the first such
+    point, or with ``nonfinite="drop"`` dropped with a warning that counts them. A scan
+    that is not plausibly KITTI's layout (coordinates beyond ``MAX_COORDINATE``,
+    intensities outside ``INTENSITY_RANGE``: a float64, xyz-only or big-endian file read
+    as float32 quadruples) is an error that names the layout its bytes fit."""
     path = pathlib.Path(path)
+    if nonfinite not in NON_FINITE:
+        raise ValueError(f"nonfinite={nonfinite!r}: expected one of {NON_FINITE}")
     try:
-        size = path.stat().st_size
+        raw = path.read_bytes()
     except FileNotFoundError:
         raise KittiFormatError(f"{path}: no such file") from None
-    if size % 16:
-        raise KittiFormatError(
-            f"{path}: size {size} bytes is not a multiple of 16 (4 float32 per point)"
-        )
-    return np.fromfile(path, dtype="<f4").astype(np.float32, copy=False).reshape(-1, 4)
+    except IsADirectoryError:
+        raise KittiFormatError(f"{path}: a directory, not a velodyne file") from None
+    if len(raw) % 16:
+        hint = "; 12 bytes per point fit float32 (x, y, z) without intensity" if len(raw) % 12 == 0 else ""
+        raise KittiFormatError(f"{path}: size {len(raw)} bytes is not a multiple of 16 (4 float32 per point){hint}")
+    points = np.frombuffer(raw, dtype="<f4").astype(np.float32).reshape(-1, 4)
+    bad = ~np.isfinite(points).all(axis=1)
+    if bad.any():
+        first = int(np.flatnonzero(bad)[0])
+        if nonfinite == "error":
+            hint = _likely_layout(raw) or "; read with nonfinite='drop' to drop them"
+            raise KittiFormatError(f"{path}: {int(bad.sum())} of {len(points)} points hold NaN or inf (first: point "
+                                   f"{first} = {points[first].tolist()}){hint}")
+        warnings.warn(f"{path}: dropped {int(bad.sum())} of {len(points)} points holding NaN or inf", stacklevel=2)
+        points = points[~bad]
+    reason = _implausible(points)
+    if reason:
+        raise KittiFormatError(f"{path}: not a KITTI scan: {reason}{_likely_layout(raw)}")
+    return points
 
 
 def write_velodyne(path: PathLike, points: np.ndarray) -> None:
@@ -262,8 +330,27 @@ def _parse_int(path, line_no: int, field: str, text: str) -> int:
         raise KittiFormatError(f"{path}: line {line_no}: field {field!r} is not an integer: {text!r}") from None
 
 
-def read_labels(path: PathLike) -> Labels:
-    """The objects of a ``label_2`` file (blank lines are skipped)."""
+def _check_object(path, line_no: int, name: str, values: list[float]) -> None:
+    """A label line's values must be finite and, but for DontCare (sentinel 3D fields),
+    describe a box of positive size."""
+    for field, value in zip(LABEL_FIELDS[1:15], values[:14]):
+        if not np.isfinite(value):
+            raise KittiFormatError(f"{path}: line {line_no}: field {field!r} = {value} is not finite")
+    if name != DONT_CARE:
+        for field, value in zip(("height", "width", "length"), values[7:10]):
+            if value <= 0.0:
+                raise KittiFormatError(f"{path}: line {line_no}: impossible {name} box: {field} = {value} "
+                                       f"(must be > 0)")
+
+
+def read_labels(path: PathLike, column16: str = "score") -> Labels:
+    """The objects of a ``label_2`` file (blank lines are skipped). Every value must be
+    finite and every box but DontCare's of positive size (an error names the line).
+    The 16th field, when present, is read as a detection ``score`` that must lie in
+    [0, 1] (``column16="score"``), or left out (``"ignore"``: another tool's column, such
+    as a CARLA export's actor id)."""
+    if column16 not in LABEL_COLUMN16:
+        raise ValueError(f"column16={column16!r}: expected one of {LABEL_COLUMN16}")
     rows = []
     for line_no, line in enumerate(_read_text(path).splitlines(), 1):
         fields = line.split()
@@ -277,7 +364,14 @@ def read_labels(path: PathLike) -> Labels:
             _parse_int(path, line_no, name, text) if name == "occluded" else _parse_float(path, line_no, name, text)
             for name, text in zip(LABEL_FIELDS[1:], fields[1:])
         ]
-        rows.append((fields[0], values + [np.nan] * (16 - len(fields))))
+        _check_object(path, line_no, fields[0], values)
+        if len(values) == 15 and column16 == "ignore":
+            values = values[:14]
+        elif len(values) == 15 and not 0.0 <= values[14] <= 1.0:
+            raise KittiFormatError(f"{path}: line {line_no}: field 'score' = {values[14]} is not a detection score "
+                                   f"in [0, 1]; if the 16th field holds something else (an actor id), read it with "
+                                   f"column16='ignore'")
+        rows.append((fields[0], values + [np.nan] * (15 - len(values))))
     table = np.array([values for _, values in rows], dtype=np.float64).reshape(-1, 15)
     return Labels(
         names=[name for name, _ in rows],
@@ -312,16 +406,24 @@ def write_labels(path: PathLike, labels: Labels) -> None:
 
 
 def read_calib(path: PathLike) -> Calibration:
-    """The matrices of a ``calib`` file; keys other than ``CALIB_SHAPES`` are ignored."""
-    values = {}
+    """The matrices of a ``calib`` file. Keys match ``CALIB_SHAPES`` whatever their case
+    (other tools write ``TR_imu_to_velo``); only ``REQUIRED_CALIB`` must be present; other
+    keys are kept as written (``Calibration.extra``); a key given twice is an error."""
+    canonical = {key.lower(): key for key in CALIB_SHAPES}
+    values, extra, seen = {}, [], {}
     for line_no, line in enumerate(_read_text(path).splitlines(), 1):
         if not line.strip():
             continue
-        key, sep, rest = line.partition(":")
-        key = key.strip()
-        if not sep or not key:
+        written, sep, rest = line.partition(":")
+        written = written.strip()
+        if not sep or not written:
             raise KittiFormatError(f"{path}: line {line_no}: expected 'KEY: values', got {line.strip()[:40]!r}")
+        key = canonical.get(written.lower(), written)
+        if key in seen:
+            raise KittiFormatError(f"{path}: line {line_no}: {written} repeats the key of line {seen[key]}")
+        seen[key] = line_no
         if key not in CALIB_SHAPES:
+            extra.append((written, rest.strip()))
             continue
         numbers = [_parse_float(path, line_no, key, text) for text in rest.split()]
         shape = CALIB_SHAPES[key]
@@ -329,16 +431,22 @@ def read_calib(path: PathLike) -> Calibration:
             raise KittiFormatError(
                 f"{path}: line {line_no}: {key} needs {shape[0] * shape[1]} numbers, got {len(numbers)}"
             )
+        if not np.isfinite(numbers).all():
+            raise KittiFormatError(f"{path}: line {line_no}: {key} holds a value that is not finite")
         values[key] = np.array(numbers).reshape(shape)
-    missing = [key for key in CALIB_SHAPES if key not in values]
+    missing = [key for key in REQUIRED_CALIB if key not in values]
     if missing:
-        raise KittiFormatError(f"{path}: missing calibration key(s) {', '.join(missing)}")
-    return Calibration(**values)
+        raise KittiFormatError(f"{path}: missing calibration key(s) {', '.join(missing)} (the box conversion needs "
+                               f"{', '.join(REQUIRED_CALIB)})")
+    return Calibration(**values, extra=tuple(extra))
 
 
 def write_calib(path: PathLike, calib: Calibration) -> None:
-    """Writes a ``calib`` file whose numbers read back exactly."""
-    lines = [f"{key}: " + " ".join(_fmt(v) for v in getattr(calib, key).reshape(-1)) + "\n" for key in CALIB_SHAPES]
+    """Writes a ``calib`` file whose numbers read back exactly: the matrices present,
+    then the extra keys as they were read."""
+    lines = [f"{key}: " + " ".join(_fmt(v) for v in getattr(calib, key).reshape(-1)) + "\n" for key in CALIB_SHAPES
+             if getattr(calib, key) is not None]
+    lines += [f"{key}: {text}\n" for key, text in calib.extra]
     atomic_write(path, "".join(lines).encode())
 
 
@@ -389,22 +497,24 @@ def lidar_to_camera_boxes(boxes: np.ndarray, calib: Calibration) -> tuple[np.nda
     return location, boxes[:, [5, 4, 3]], rotation_y
 
 
-def load_frame(root: PathLike, frame_id: int | str) -> KittiFrame:
+def load_frame(root: PathLike, frame_id: int | str, nonfinite: str = "error", column16: str = "score") -> KittiFrame:
     """Loads a frame of the split directory ``root`` (holding ``velodyne/``,
-    ``label_2/`` and ``calib/``). Without a label file (testing split) it has no boxes."""
+    ``label_2/`` and ``calib/``). Without a label file (testing split) it has no boxes.
+    ``nonfinite``: what to do with points holding NaN or inf (``read_velodyne``);
+    ``column16``: what the 16th label field is (``read_labels``)."""
     paths = frame_paths(root, frame_id)
     for sub in (VELODYNE_DIR, CALIB_DIR):
         if not paths[sub].is_file():
             raise KittiFormatError(f"frame {frame_name(frame_id)} not found: no file {paths[sub]}")
     calib = read_calib(paths[CALIB_DIR])
     if paths[LABEL_DIR].is_file():
-        labels = read_labels(paths[LABEL_DIR])
+        labels = read_labels(paths[LABEL_DIR], column16)
     else:
         labels = Labels(*([[]] * 9))
     boxes = camera_to_lidar_boxes(labels.location, labels.dimensions, labels.rotation_y, calib)
     boxes[labels.names == DONT_CARE] = np.nan
     return KittiFrame(
-        points=read_velodyne(paths[VELODYNE_DIR]),
+        points=read_velodyne(paths[VELODYNE_DIR], nonfinite),
         boxes=boxes,
         names=labels.names,
         truncation=labels.truncation,

@@ -256,6 +256,40 @@ def test_bad_velodyne_size(tmp_path):
     assert str(path) in message and "33" in message and "16" in message
 
 
+def test_non_finite_points_are_an_error_naming_the_file_or_dropped_with_a_count(root, tmp_path):
+    """Half the intensities of real frame 000000 set to NaN (it trained an all-NaN model
+    before): an error naming the file and the first bad point; ``nonfinite="drop"``
+    keeps exactly the finite points and says how many it dropped."""
+    points = kitti.read_velodyne(root / "velodyne" / "000000.bin")
+    points[::2, 3] = np.nan
+    path = tmp_path / "000000.bin"
+    path.write_bytes(points.astype("<f4").tobytes())
+    message = _error(kitti.read_velodyne, path)
+    assert str(path) in message and f"{len(points[::2])} of {len(points)} points hold NaN" in message
+    assert "point 0 = " in message and "nonfinite='drop'" in message
+    with pytest.warns(UserWarning, match=f"dropped {len(points[::2])} of {len(points)} points"):
+        kept = kitti.read_velodyne(path, nonfinite="drop")
+    np.testing.assert_array_equal(kept, points[1::2])
+
+
+@pytest.mark.parametrize("layout, dtype, columns, named", [
+    ("big-endian", ">f4", 4, "big-endian float32"),
+    ("float64", "<f8", 4, "float64 (x, y, z, intensity)"),
+    ("xyz only", "<f4", 3, "float32 (x, y, z) without intensity"),
+    ("8-bit intensity", "<f4", 4, "8-bit intensities? divide them by 255"),
+])
+def test_points_in_another_layout_are_refused_naming_the_layout(root, tmp_path, layout, dtype, columns, named):
+    """The real scan written as other tools write scans reads as garbage in KITTI's
+    layout (|x| up to 3.7e19 from float64): refused, with the layout its bytes fit."""
+    points = kitti.read_velodyne(root / "velodyne" / "000001.bin")[:4000]  # 4000 points: 16 000 bytes fit all
+    if layout == "8-bit intensity":
+        points = points * np.array([1, 1, 1, 255], np.float32)
+    path = tmp_path / "000001.bin"
+    path.write_bytes(np.ascontiguousarray(points[:, :columns], dtype=dtype).tobytes())
+    message = _error(kitti.read_velodyne, path)
+    assert str(path) in message and named in message
+
+
 def test_bad_label_field_count(tmp_path):
     path = tmp_path / "bad.txt"
     path.write_text(GOOD_LINE + "\n" + " ".join(GOOD_LINE.split()[:14]) + "\n")
@@ -278,9 +312,13 @@ def test_bad_label_value(tmp_path, index, field, value):
 def test_bad_calib(root, tmp_path):
     lines = (root / "calib" / "000000.txt").read_text().splitlines()
     missing = tmp_path / "missing.txt"
-    missing.write_text("\n".join(line for line in lines if not line.startswith("Tr_imu_to_velo")))
+    missing.write_text("\n".join(line for line in lines if not line.startswith("Tr_velo_to_cam")))
     message = _error(kitti.read_calib, missing)
-    assert str(missing) in message and "Tr_imu_to_velo" in message
+    assert str(missing) in message and "Tr_velo_to_cam" in message
+
+    twice = tmp_path / "twice.txt"
+    twice.write_text("\n".join(lines + [lines[0].replace("P0:", "p0:")]))
+    assert "repeats the key of line 1" in _error(kitti.read_calib, twice)
 
     short = tmp_path / "short.txt"
     short.write_text("\n".join(line.rsplit(" ", 1)[0] if line.startswith("R0_rect") else line for line in lines))
@@ -295,6 +333,47 @@ def test_bad_calib(root, tmp_path):
     garbage = tmp_path / "garbage.txt"
     garbage.write_text("just some words\n")
     assert "line 1" in _error(kitti.read_calib, garbage)
+
+
+def test_a_carla_export_calib_reads_with_its_own_spelling_and_extra_keys(root, tmp_path):
+    """CARLA-style: ``TR_imu_to_velo``, no P0/P1/P3, extra keys: read (matched without
+    case), the extras kept and written back, the boxes of the frame as with KITTI's file."""
+    lines = (root / "calib" / "000000.txt").read_text().splitlines()
+    kept = [ln.replace("Tr_imu_to_velo", "TR_imu_to_velo") for ln in lines if ln.split(":")[0] in
+            ("P2", "R0_rect", "Tr_velo_to_cam", "Tr_imu_to_velo")]
+    path = tmp_path / "carla.txt"
+    path.write_text("\n".join(kept + ["sensor_id: lidar_top", "frame_rate: 10"]) + "\n")
+    calib, reference = kitti.read_calib(path), kitti.read_calib(root / "calib" / "000000.txt")
+    assert calib.P0 is None and calib.extra == (("sensor_id", "lidar_top"), ("frame_rate", "10"))
+    np.testing.assert_array_equal(calib.Tr_imu_to_velo, reference.Tr_imu_to_velo)
+    np.testing.assert_array_equal(calib.velo_to_rect, reference.velo_to_rect)
+    kitti.write_calib(tmp_path / "again.txt", calib)
+    again = kitti.read_calib(tmp_path / "again.txt")
+    assert again.extra == calib.extra and again.P1 is None
+    np.testing.assert_array_equal(again.P2, reference.P2)
+
+
+@pytest.mark.parametrize("change, message", [
+    ({9: "0.0"}, "impossible Car box: width = 0.0"),
+    ({10: "-3.9"}, "impossible Car box: length = -3.9"),
+    ({11: "nan"}, "field 'x' = nan is not finite"),
+    ({15: "123"}, "field 'score' = 123.0 is not a detection score in [0, 1]"),
+])
+def test_impossible_boxes_and_a_16th_field_that_is_no_score_are_refused_by_line(tmp_path, change, message):
+    fields = GOOD_LINE.split() + ["0.9"]
+    for index, value in change.items():
+        fields[index] = value
+    path = tmp_path / "bad.txt"
+    path.write_text(GOOD_LINE + "\n" + " ".join(fields) + "\n")
+    error = _error(kitti.read_labels, path)
+    assert str(path) in error and "line 2" in error and message in error
+
+
+def test_a_16th_field_that_is_an_actor_id_can_be_ignored(tmp_path):
+    path = tmp_path / "carla.txt"
+    path.write_text(GOOD_LINE + " 123\n" + "DontCare -1 -1 -10 10 20 30 40 -1 -1 -1 -1000 -1000 -1000 -10 7\n")
+    labels = kitti.read_labels(path, column16="ignore")
+    assert np.isnan(labels.score).all() and list(labels.names) == [GOOD_LINE.split()[0], "DontCare"]
 
 
 def test_missing_frame(root, tmp_path):

@@ -25,7 +25,8 @@ from jaxav.config import ConfigError
 from train import config as train_config
 from train.__main__ import main
 from train.log import read_records
-from train.trainer import train_and_evaluate
+from train import step as step_lib
+from train.trainer import TrainingError, train_and_evaluate
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 TINY = ROOT / "configs" / "train" / "tiny.py"
@@ -122,6 +123,34 @@ def test_killed_command_line_run_resumes_to_the_uninterrupted_result(uninterrupt
     assert sorted(int(p.name) for p in (workdir / "checkpoints").iterdir()) == [4, 6, 8]  # the newest 3
 
 
+def _truncate_largest(directory: pathlib.Path) -> pathlib.Path:
+    victim = max((p for p in directory.rglob("*") if p.is_file()), key=lambda p: p.stat().st_size)
+    victim.write_bytes(victim.read_bytes()[: victim.stat().st_size // 2])
+    return victim
+
+
+@pytest.mark.slow
+def test_an_unreadable_checkpoint_is_skipped_and_the_run_resumes_from_the_one_before(uninterrupted, tmp_path):
+    """The newest checkpoint's largest file cut in half (it was a 148-line tensorstore
+    traceback): a warning names the step, it is moved aside, and the run resumes from
+    step 6 to the uninterrupted result. A shipped model cut alike is a one-line error."""
+    workdir = tmp_path / "corrupt"
+    shutil.copytree(uninterrupted, workdir)
+    shutil.rmtree(workdir / "model")
+    (workdir / "eval.json").unlink()
+    _truncate_largest(workdir / "checkpoints" / "8")
+    with pytest.warns(UserWarning, match=r"checkpoints/8: unreadable .*; skipped, moved to .*checkpoints/8\.corrupt"):
+        train_and_evaluate(train_config.load(TINY, KEEP), workdir)
+    _assert_same_run(workdir, uninterrupted)
+    assert (workdir / "checkpoints" / "8.corrupt").is_dir()
+
+    model = tmp_path / "model"
+    shutil.copytree(uninterrupted / "model", model)
+    _truncate_largest(model / "params")
+    with pytest.raises(checkpoint.CorruptCheckpointError, match=r"model/params: unreadable"):
+        checkpoint.load_model(model)
+
+
 @pytest.mark.slow
 def test_resuming_under_another_configuration_is_an_error(uninterrupted):
     cfg = train_config.load(TINY, ["model.rcnn.aleatoric_fc=8"])
@@ -130,6 +159,34 @@ def test_resuming_under_another_configuration_is_an_error(uninterrupted):
     cfg = train_config.load(TINY, ["learning_rate=0.001", "eval_frames=2"])
     with pytest.raises(checkpoint.CheckpointError, match=r"another configuration \(differs in learning_rate\)"):
         train_and_evaluate(cfg, uninterrupted)
+
+
+@pytest.mark.slow
+def test_a_non_finite_loss_stops_the_run_naming_the_step_and_frames_and_keeps_the_last_checkpoint(tmp_path,
+                                                                                                 monkeypatch):
+    """The third step's loss made NaN (as a frame of NaN intensities used to make it):
+    the run stops there with ``TrainingError``, logs and saves nothing of that step, and
+    the checkpoint of step 2 restores; the command line says so in one line."""
+    original = step_lib.make_train_step
+
+    def poisoned(*args):
+        step, calls = original(*args), []
+
+        def run(state, batch, key):
+            state, metrics = step(state, batch, key)
+            calls.append(1)
+            return state, {**metrics, "loss": metrics["loss"] * np.nan} if len(calls) == 3 else metrics
+        return run
+
+    monkeypatch.setattr(step_lib, "make_train_step", poisoned)
+    with pytest.raises(TrainingError, match=r"step 3: non-finite \{'loss': nan\} on the simulated frames \[\d+, \d+\]; "
+                                            r"the last checkpoint, step 2 in .*checkpoints, is intact"):
+        train_and_evaluate(train_config.load(TINY), tmp_path)
+    assert [int(p.name) for p in (tmp_path / "checkpoints").iterdir() if p.name.isdigit()] == [2]
+    assert [r["step"] for r in read_records(tmp_path / "metrics.jsonl")] == [1, 2]
+    mngr = checkpoint.manager(tmp_path / "checkpoints", 2)
+    assert checkpoint.metadata(mngr, 2)["step"] == 2
+    mngr.close()
 
 
 def test_bad_configurations_give_clear_errors(capsys):
