@@ -32,8 +32,9 @@ from jaxav import checkpoint
 from jaxav.config import ConfigError, apply_overrides, load_config
 from jaxav.perception.surrogate import SurrogateError
 
-DEFAULT_CONFIG = "configs/eval/default.py"
-DEFAULT_MODEL = "checkpoints/cpu"
+REPO = pathlib.Path(__file__).resolve().parents[1]  # the defaults hold from any working directory
+DEFAULT_CONFIG = str(REPO / "configs" / "eval" / "default.py")
+DEFAULT_MODEL = str(REPO / "checkpoints" / "cpu")
 
 
 def closed_loop(argv: list[str]) -> int:

@@ -57,6 +57,9 @@ def _coerce(value: Any, current: Any, name: str, variadic: Any = None, optional:
         return value
     if isinstance(current, float) and isinstance(value, int) and not isinstance(value, bool):
         return float(value)
+    if isinstance(variadic, _FileOnly):
+        raise ConfigError(f"override {name}: a tuple of {variadic.element} is set in the configuration file, "
+                          f"not by an override")
     if isinstance(current, tuple) and isinstance(value, (list, tuple)):
         if variadic is _ANY:  # tuple[tuple[...], ...]: any length
             return _hashable(value)
@@ -80,13 +83,25 @@ def _hashable(value: Any) -> Any:
 _ANY = object()  # element type of a variadic tuple whose elements are not checked
 
 
+@dataclasses.dataclass(frozen=True)
+class _FileOnly:
+    """Element type of a variadic tuple of configurations (planners, scenario sets): no
+    literal on the command line can make one."""
+
+    element: str
+
+
 def _variadic_element(annotation: str) -> Any:
     """For a ``tuple[T, ...]`` annotation, an example element to check elements against
-    (``0.0``, ``0``, ``""``; ``_ANY`` for nested tuples); else None."""
+    (``0.0``, ``0``, ``""``; ``_ANY`` for nested tuples; ``_FileOnly`` for any other
+    type); else None."""
     text = annotation.replace(" ", "")
     if not (text.startswith("tuple[") and text.endswith(",...]")):
         return None
-    return {"float": 0.0, "int": 0, "str": ""}.get(text[len("tuple["):-len(",...]")], _ANY)
+    element = text[len("tuple["):-len(",...]")]
+    if element.startswith("tuple["):
+        return _ANY
+    return {"float": 0.0, "int": 0, "str": ""}.get(element, _FileOnly(element))
 
 
 def _set(cfg: Any, keys: list[str], value: Any, name: str) -> Any:

@@ -70,6 +70,8 @@ def test_missing_config_file(tmp_path):
     readme = pathlib.Path(__file__).resolve().parents[1] / "README.md"  # gave AttributeError: 'NoneType' ... 'loader'
     with pytest.raises(ConfigError, match=r"README\.md: a configuration is a Python file defining get_config\(\)"):
         load_config(readme)
+    with pytest.raises(ConfigError, match=r"override planners: a tuple of PlannerConfig is set in the configuration"):
+        apply_overrides(load_config("configs/eval/tiny.py"), ["planners=[1, 2]"])  # was an AttributeError
     (tmp_path / "broken.py").write_text("def get_config(:\n")
     with pytest.raises(ConfigError, match=r"broken\.py: SyntaxError"):
         load_config(tmp_path / "broken.py")

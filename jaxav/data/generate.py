@@ -208,6 +208,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                         help="override, e.g. scenario.num_lanes=3 or lidar.NAME=VALUE (repeatable)")  # fmt: skip
     args = parser.parse_args(argv)
+    if args.num_frames < 1:
+        parser.error(f"--num-frames {args.num_frames}: must be at least 1")
     try:
         config = default_config(args.config, tuple(args.set))
         start = time.perf_counter()
