@@ -61,9 +61,10 @@ class CorruptCheckpointError(CheckpointError):
     """A checkpoint whose files do not read back (truncated, emptied, overwritten)."""
 
 
-# What orbax and tensorstore raise for files that do not read back (OUT_OF_RANGE is a
-# ValueError, an empty _METADATA a JSONDecodeError, a missing file FileNotFoundError).
-_READ_ERRORS = (Exception,)  # orbax raises a bare Exception for an unreadable array
+# What orbax and tensorstore raise for files that do not read back has no common base
+# below Exception: ValueError (OUT_OF_RANGE, DATA_LOSS), JSONDecodeError (an emptied
+# _METADATA), FileNotFoundError, and a bare Exception for an unreadable array.
+_READ_ERRORS = (Exception,)
 
 
 def _unreadable(where: str | os.PathLike, error: BaseException) -> CorruptCheckpointError:

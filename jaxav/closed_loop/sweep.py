@@ -186,9 +186,9 @@ def run_sweep(cfg: EvalConfig, model_dir: str | pathlib.Path | None, out: str | 
         for c in range(0, cfg.episodes, cfg.chunk):
             part = jax.tree.map(lambda x: x[c:c + cfg.chunk], sets[index])
             path = out / chunk_path(name, label, c, *part, planner.p_safe, computation)
-            ep = _saved_chunk(path, bar)
-            if ep is not None:
-                ep, extra = ep
+            saved = _saved_chunk(path, bar)
+            if saved is not None:
+                ep, extra = saved
             else:
                 start = time.perf_counter()
                 ep = jax.tree.map(np.asarray, run(*part, p_safe=planner.p_safe))
