@@ -102,8 +102,9 @@ class BaselinePlanner:
             a[2] += g * np.array([dy / d2, -dx / d2, -1.0])
         return nxt, a @ cov @ a.T + self.q, e
 
-    def _extend(self, start: int, target) -> list[tuple]:
-        """Steps of one lane (steer.extend): ``(state, cov, time, risk, at_goal)`` each."""
+    def _extend(self, start: int, target, reach: float) -> list[tuple]:
+        """Steps of one lane (steer.extend) towards ``target``, stopping within ``reach``
+        of it: ``(state, cov, time, risk, at_goal)`` each."""
         cfg = self.cfg
         state, cov, time, depth = self.state[start], self.cov_n[start], self.time[start], self.depth[start]
         dx, dy = target[0] - state[0], target[1] - state[1]
@@ -121,7 +122,7 @@ class BaselinePlanner:
             steps.append((nxt, cov, t, r, at_goal))
             tx, ty = target[0] - nxt[0], target[1] - nxt[1]
             passed = abs(_wrap(math.atan2(ty, tx) - nxt[2])) > cfg.max_angle_diff
-            if at_goal or math.hypot(tx, ty) < cfg.reach_radius or passed:
+            if at_goal or math.hypot(tx, ty) < reach or passed:
                 break
             state, prev = nxt, err
         return steps
@@ -187,7 +188,7 @@ class BaselinePlanner:
             stride = min(max(len(ranked) // cfg.num_candidates, 1), cfg.candidate_stride)
             ends = []
             for c in ranked[::stride][:cfg.num_candidates]:
-                steps = self._extend(c, sample)
+                steps = self._extend(c, sample, cfg.reach_radius)
                 slots = self._insert(c, steps)
                 if slots and len(slots) == len(steps) and not steps[-1][4]:
                     ends.append(slots[-1])
@@ -195,7 +196,7 @@ class BaselinePlanner:
                 d = self.goal - self.state[e, :2]
                 if abs(_wrap(math.atan2(d[1], d[0]) - self.state[e, 2])) > cfg.max_angle_diff:
                     continue
-                steps = self._extend(e, self.goal)
+                steps = self._extend(e, self.goal, 0.0)
                 if steps and steps[-1][4]:
                     self._insert(e, steps)
             it += 1

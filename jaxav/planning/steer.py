@@ -154,9 +154,10 @@ def extend(
     ``sample [2]`` (lanes with ``active [M]`` False do nothing), then each lane steers
     from the end of its feasible prefix towards the goal, unless that prefix is empty,
     ends in the goal region or faces away from the goal. A phase stops at its first
-    infeasible step (not kept), or after a kept step that is within ``reach_radius`` of
-    its target, inside the goal region, past the target (heading error above
-    ``max_angle_diff``) or the ``max_steps``-th. ``obstacle_cov [K, 2, 2]`` and ``keep
+    infeasible step (not kept), or after a kept step that is inside the goal region,
+    past the target (heading error above ``max_angle_diff``), the ``max_steps``-th, or,
+    towards the sample, within ``reach_radius`` of it (a connection is not stopped near
+    the goal: it either enters the goal region or passes it). ``obstacle_cov [K, 2, 2]`` and ``keep
     [K]`` come from ``risk``; ``batch_axis`` see ``any_in_batch``.
 
     A lane starts its goal connection as soon as its own extension stops, so lanes with
@@ -168,7 +169,7 @@ def extend(
     goal = problem.goal
     lane_ids = jnp.arange(m)
 
-    def lane_step(state, cov, prev_errors, target, time, depth, spent):
+    def lane_step(state, cov, prev_errors, target, reach, time, depth, spent):
         # The barriers materialise the step's results once: otherwise XLA re-derives them
         # (trigonometry included) inside every fused consumer.
         nxt, ncov, errors_now = jax.lax.optimization_barrier(
@@ -177,16 +178,18 @@ def extend(
         feasible = feasible & (depth < cfg.max_path_len)
         at_goal = jnp.sum((nxt[:2] - goal) ** 2) <= problem.goal_radius**2
         errors = tracking_errors(nxt, target)
-        done = at_goal | (errors[1] < cfg.reach_radius) | (jnp.abs(errors[0]) > cfg.max_angle_diff)
+        done = at_goal | (errors[1] < reach) | (jnp.abs(errors[0]) > cfg.max_angle_diff)
         return jax.lax.optimization_barrier((nxt, ncov, errors_now, r, feasible, at_goal, done))
 
     def advance(carry):
         lanes, records, live = carry
         running = lanes.phase != Lanes.STOPPED
-        targets = jnp.where((lanes.phase == Lanes.TO_SAMPLE)[:, None], sample, goal)
+        to_sample = lanes.phase == Lanes.TO_SAMPLE
+        targets = jnp.where(to_sample[:, None], sample, goal)
+        reach = jnp.where(to_sample, cfg.reach_radius, 0.0)  # a connection ends in the goal region or past it
         time, depth = lanes.time + cfg.dt, lanes.depth + 1
         nxt, ncov, err, r, feasible, at_goal, done = jax.vmap(lane_step)(
-            lanes.state, lanes.cov, lanes.prev_errors, targets, time, depth, lanes.risk_sum)
+            lanes.state, lanes.cov, lanes.prev_errors, targets, reach, time, depth, lanes.risk_sum)
         risk_sum = lanes.risk_sum + r
         kept = running & feasible
         phase = jnp.minimum(lanes.phase, Lanes.TO_GOAL)

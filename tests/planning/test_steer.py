@@ -99,3 +99,15 @@ def test_kept_prefix_is_feasible_and_consecutive():
             assert bool(jnp.all(r < 1 - CFG.p_safe)) and not bool(hit.any()) and bool(road.all())
             np.testing.assert_allclose(r, b.risk[lane, :n], rtol=1e-4, atol=1e-6)
     assert int(live) < int(lane_steps) or int(lane_steps) == 0
+
+
+def test_a_goal_connection_enters_a_goal_region_smaller_than_the_reach_radius():
+    """An open road, the goal straight ahead beyond the sample, its region (0.5 m) inside
+    ``reach_radius`` (1 m): each connection drives on until it is inside the region (a
+    step is 0.8-1 m), instead of stopping at the first step within 1 m of the goal."""
+    for goal_x in (20.0, 20.3, 20.6, 20.9):
+        problem = make_problem(goal=(goal_x, 5.4)).replace(goal_radius=jnp.asarray(0.5))
+        branch, connect, _, _ = run_extend(problem, jnp.array([10.0, 5.4]), jnp.ones(2, bool))
+        assert int(branch.length[0]) > 0 and int(connect.length[0]) > 0, goal_x
+        end = np.asarray(connect.state[0, int(connect.length[0]) - 1, :2])
+        assert np.hypot(*(end - np.array([goal_x, 5.4]))) <= 0.5
