@@ -40,6 +40,8 @@ import warnings
 from typing import Any
 
 import jax
+import jax.numpy as jnp
+import numpy as np
 import orbax.checkpoint as ocp
 from flax import nnx
 from orbax.checkpoint.checkpoint_managers import save_decision_policy
@@ -351,4 +353,7 @@ def load_model(path: str | os.PathLike) -> nnx.Module:
             state = checkpointer.restore(params, target)
         except _READ_ERRORS as e:
             raise _unreadable(params, e) from e
-    return nnx.merge(graphdef, state)
+    # Restored arrays are committed to a device, which jit writes into the program as
+    # sharding annotations: uncommitted copies make the loaded model the same program as
+    # a freshly built one, so one compilation (and the persistent cache) serves both.
+    return nnx.merge(graphdef, jax.tree.map(lambda x: jnp.asarray(np.asarray(x)), state))

@@ -1,6 +1,7 @@
-"""The closed loop end to end on a few short episodes (surrogate perception with the
-three planners, the detector with PU-RRT), the tracking controller, the perception
-plumbing against NumPy, and the Table I metrics on hand-made episodes."""
+"""The closed loop end to end on a few short episodes (surrogate perception with PU-RRT
+and CC-RRT, the detector with PU-RRT; CL-RRT runs in the main job's test), the
+tracking controller, the perception plumbing against NumPy, and the Table I metrics on
+hand-made episodes."""
 
 import dataclasses
 
@@ -30,7 +31,7 @@ from jaxav.sim.scenario import ScenarioConfig, sample
 from tests.perception.test_surrogate import BEV_RANGE, _synthetic_frame
 
 SMALL = dict(max_iterations=40, max_nodes=800, max_path_len=128)
-PLANNERS = [dataclasses.replace(load_config(f"configs/planner/{n}.py"), **SMALL) for n in ("pu_rrt", "cc_rrt", "cl_rrt")]
+PLANNERS = [dataclasses.replace(load_config(f"configs/planner/{n}.py"), **SMALL) for n in ("pu_rrt", "cc_rrt")]
 ENV = env.EnvConfig(max_steps=20)
 ROAD = sample(jax.random.key(0), ScenarioConfig()).road  # 4 lanes of 3.6 m
 
@@ -61,7 +62,7 @@ def _check_episodes(ep: cl.Episodes, cfg: cl.ClosedLoopConfig):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("planner", PLANNERS, ids=lambda p: p.name)
+@pytest.mark.parametrize("planner", PLANNERS, ids=lambda p: p.name)  # CL-RRT: configs/eval/tiny.py in test_main
 def test_surrogate_closed_loop_runs_each_planner(planner, scenes, surrogate):
     cfg = cl.ClosedLoopConfig(env=ENV, planner=planner, perception=PerceptionConfig(mode="surrogate"))
     ep = cl.make_rollout(cfg, make_perceive(cfg.perception, surrogate=surrogate))(*scenes)
