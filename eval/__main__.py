@@ -12,6 +12,9 @@
 - ``python -m eval replay OUT --episode SET/INDEX``: one episode of a finished
   evaluation again, as an animated GIF (true boxes, beliefs and their ellipses, each
   cycle's tree and path, the judged risk).
+- ``python -m eval tracking OUT``: the executed ego against the plan it tracks, per
+  executed step of a cycle: the tracking errors' RMS beside the planner's standard
+  deviations (what calibrates ``PlannerConfig.initial_cov`` and ``pose_noise``).
 - ``python -m eval traffic``: each scenario set's density, speeds, distance from IDM
   equilibrium and unavoidable starts, with the earlier generator beside it.
 """
@@ -137,7 +140,6 @@ def scene(argv: list[str]) -> int:
 def replay(argv: list[str]) -> int:
     from jaxav.closed_loop import replay as replay_lib
     from jaxav.closed_loop import sweep
-    from jaxav.closed_loop.perceive import make_perceive
 
     parser = argparse.ArgumentParser(prog="python -m eval replay", description="One episode as an animated GIF.")
     parser.add_argument("out", help="output folder of a closed-loop evaluation (holds results.json)")
@@ -146,33 +148,86 @@ def replay(argv: list[str]) -> int:
     parser.add_argument("--model", default=DEFAULT_MODEL, help="model directory: the detector and its surrogate")
     parser.add_argument("--gif", default=None, help="the GIF to write (default: OUT/replay-SET-INDEX-PLANNER.gif)")
     args = parser.parse_args(argv)
-    results = pathlib.Path(args.out) / "results.json"
-    try:
-        cfg = checkpoint.config_from_dict(sweep.EvalConfig, json.loads(results.read_text())["config"], str(results))
-    except (OSError, ValueError, KeyError) as e:
-        parser.error(f"{results}: not a closed-loop results file ({type(e).__name__}: {e})")
+    cfg = _evaluation_config(parser, args.out)
     set_name, _, index = args.episode.partition("/")
     names = [s.name for s in cfg.sets]
     if set_name not in names or not index.isdigit() or not 0 <= int(index) < cfg.episodes:
         parser.error(f"--episode {args.episode!r}: expected SET/INDEX with SET in {names} and 0 <= INDEX < "
                      f"{cfg.episodes}")
-    planners = {p.name: p for p in cfg.planners}
-    planner = planners.get(args.planner or cfg.planners[0].name)
-    if planner is None:
-        parser.error(f"--planner {args.planner!r}: the evaluation ran {sorted(planners)}")
-    try:
-        model, surrogate = sweep.load_perception_inputs(cfg, args.model)
-    except (ConfigError, checkpoint.CheckpointError, SurrogateError) as e:
-        parser.error(str(e))
-    loop = dataclasses.replace(cfg.loop, planner=planner)
+    loop, perceive = _replay_inputs(parser, cfg, args.planner, args.model)
     keys, scenarios = sweep.sample_set(cfg, names.index(set_name))
     key, scenario = keys[int(index)], jax.tree.map(lambda x: x[int(index)], scenarios)
-    run = replay_lib.replay(loop, make_perceive(cfg.loop.perception, model=model, surrogate=surrogate), key, scenario)
-    gif = args.gif or pathlib.Path(args.out) / f"replay-{set_name}-{index}-{planner.name}.gif"
-    path = replay_lib.save_animation(gif, run, scenario, loop, title=f"{set_name}/{index} {planner.name}")
+    run = replay_lib.replay(loop, perceive, key, scenario)
+    name = loop.planner.name
+    gif = args.gif or pathlib.Path(args.out) / f"replay-{set_name}-{index}-{name}.gif"
+    path = replay_lib.save_animation(gif, run, scenario, loop, title=f"{set_name}/{index} {name}")
     ep = run.episode
     print(json.dumps({"gif": str(path), "collided": bool(ep.collided), "reached": bool(ep.reached),
                       "steps": int(ep.steps), "fault": replay_lib.rollout.FAULTS[int(ep.fault)]}, indent=2))
+    return 0
+
+
+def _evaluation_config(parser: argparse.ArgumentParser, out: str):
+    """The ``EvalConfig`` of a finished evaluation (its ``results.json``)."""
+    from jaxav.closed_loop import sweep
+
+    results = pathlib.Path(out) / "results.json"
+    try:
+        return checkpoint.config_from_dict(sweep.EvalConfig, json.loads(results.read_text())["config"], str(results))
+    except (OSError, ValueError, KeyError) as e:
+        parser.error(f"{results}: not a closed-loop results file ({type(e).__name__}: {e})")
+
+
+def _replay_inputs(parser: argparse.ArgumentParser, cfg, planner_name: str | None, model_dir: str):
+    """The closed loop of one planner of ``cfg`` (default its first) and its perception."""
+    from jaxav.closed_loop import sweep
+    from jaxav.closed_loop.perceive import make_perceive
+
+    planners = {p.name: p for p in cfg.planners}
+    planner = planners.get(planner_name or cfg.planners[0].name)
+    if planner is None:
+        parser.error(f"--planner {planner_name!r}: the evaluation ran {sorted(planners)}")
+    try:
+        model, surrogate = sweep.load_perception_inputs(cfg, model_dir)
+    except (ConfigError, checkpoint.CheckpointError, SurrogateError) as e:
+        parser.error(str(e))
+    return dataclasses.replace(cfg.loop, planner=planner), make_perceive(cfg.loop.perception, model=model,
+                                                                         surrogate=surrogate)
+
+
+def tracking(argv: list[str]) -> int:
+    from jaxav.closed_loop import replay as replay_lib
+    from jaxav.closed_loop import sweep
+
+    parser = argparse.ArgumentParser(prog="python -m eval tracking",
+                                     description="The executed ego against its plan: tracking errors and the "
+                                                 "planner's standard deviations, per executed step of a cycle.")
+    parser.add_argument("out", help="output folder of a closed-loop evaluation (holds results.json)")
+    parser.add_argument("--episodes", type=int, default=2, help="episodes replayed per scenario set (the first ones)")
+    parser.add_argument("--planner", default=None, help="planner name (default: the evaluation's first)")
+    parser.add_argument("--model", default=DEFAULT_MODEL, help="model directory: the detector and its surrogate")
+    args = parser.parse_args(argv)
+    cfg = _evaluation_config(parser, args.out)
+    if not 0 < args.episodes <= cfg.episodes:
+        parser.error(f"--episodes {args.episodes}: expected 1 to {cfg.episodes}")
+    loop, perceive = _replay_inputs(parser, cfg, args.planner, args.model)
+    rows = []
+    for i in range(len(cfg.sets)):
+        keys, scenarios = sweep.sample_set(cfg, i)
+        for e in range(args.episodes):
+            run = replay_lib.replay(loop, perceive, keys[e], jax.tree.map(lambda x, e=e: x[e], scenarios))
+            rows.append(replay_lib.tracking_errors(run, loop))
+    errors = np.concatenate(rows)
+    steps = []
+    for k in range(1, loop.replan_every + 1):
+        at = errors[errors[:, 0] == k]
+        rms, sd = np.sqrt(np.mean(at[:, 1:4] ** 2, 0)), np.median(at[:, 4:7], 0)
+        steps.append({"step": k, "time_s": round(k * loop.env.dt, 2), "samples": len(at),
+                      "rms_error": dict(zip(("along_m", "across_m", "yaw_rad"), np.round(rms, 4).tolist())),
+                      "planner_sd": dict(zip(("along_m", "across_m", "yaw_rad"), np.round(sd, 4).tolist())),
+                      "sd_over_rms": np.round(sd / np.maximum(rms, 1e-9), 2).tolist()})
+    print(json.dumps({"out": args.out, "planner": loop.planner.name, "episodes": len(rows), "steps": steps},
+                     indent=2))
     return 0
 
 
@@ -219,6 +274,8 @@ def main(argv: list[str] | None = None) -> int:
         return traffic(argv[1:])
     if argv[:1] == ["replay"]:
         return replay(argv[1:])
+    if argv[:1] == ["tracking"]:
+        return tracking(argv[1:])
     return closed_loop(argv)
 
 

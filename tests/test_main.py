@@ -155,7 +155,7 @@ def test_traffic_survey_of_an_equilibrium_set():
     assert "| t1 | idm_equilibrium |" in survey.format_table([("t1", "idm_equilibrium", r)])
 
 
-def test_replay_names_a_bad_episode_and_a_missing_results_file(tmp_path, capsys):
+def test_replay_and_tracking_name_a_bad_episode_planner_and_a_missing_results_file(tmp_path, capsys):
     from jaxav import checkpoint
 
     record = {"config": checkpoint.config_to_dict(load_config("configs/eval/tiny.py"))}
@@ -166,4 +166,12 @@ def test_replay_names_a_bad_episode_and_a_missing_results_file(tmp_path, capsys)
         assert message in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main(["replay", str(tmp_path / "nowhere"), "--episode", "t1/0"])
+    assert "not a closed-loop results file" in capsys.readouterr().err
+    for args, message in ((["--episodes", "3"], "--episodes 3: expected 1 to 2"),
+                          (["--planner", "rrt_star"], "the evaluation ran ['cl_rrt', 'pu_rrt']")):
+        with pytest.raises(SystemExit):
+            main(["tracking", str(tmp_path), *args])
+        assert message in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["tracking", str(tmp_path / "nowhere")])
     assert "not a closed-loop results file" in capsys.readouterr().err

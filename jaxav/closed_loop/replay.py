@@ -77,6 +77,31 @@ def replay(cfg: rollout.ClosedLoopConfig, perceive: rollout.Perceive, key: jax.A
                   tree_parent=tree.parent, tree_nodes=tree.num_nodes, iterations=np.asarray(iterations))
 
 
+def tracking_errors(run: Replay, cfg: rollout.ClosedLoopConfig) -> np.ndarray:
+    """How far the executed ego is from the plan it tracks: for each cycle and each of
+    its ``replan_every`` executed steps ``k``, the executed pose minus the path's waypoint
+    at the same time (``k dt`` after the cycle's start), and the planner's standard
+    deviation for that waypoint (Eq. 17), both in the waypoint's frame (along, across
+    the heading). Returns ``[n, 7]`` rows ``(k, along, across, yaw, sd_along, sd_across,
+    sd_yaw)``; cycles whose path is shorter than ``replan_every`` are left out (the ego
+    then drives the stopping manoeuvre, not a plan)."""
+    rows, steps = [], cfg.replan_every
+    for c in range(len(run.iterations)):
+        states, covs, times = run.paths.states[c], run.paths.covs[c], run.paths.time[c]
+        if int(run.paths.valid[c].sum()) <= steps:
+            continue
+        for k in range(1, steps + 1):
+            if c * steps + k > int(run.episode.steps) or abs(times[k] - k * cfg.env.dt) > 1e-3:
+                break
+            yaw = states[k, 2]
+            frame = np.array([[np.cos(yaw), np.sin(yaw)], [-np.sin(yaw), np.cos(yaw)]])
+            error = frame @ (run.episode.ego[c * steps + k, :2] - states[k, :2])
+            sd = np.sqrt(np.diag(frame @ covs[k, :2, :2] @ frame.T))
+            yaw_error = (run.episode.ego[c * steps + k, 2] - yaw + np.pi) % (2 * np.pi) - np.pi
+            rows.append((k, *error, yaw_error, *sd, np.sqrt(covs[k, 2, 2])))
+    return np.asarray(rows, np.float64).reshape(-1, 7)
+
+
 def save_animation(path: str | pathlib.Path, run: Replay, scenario: Scenario, cfg: rollout.ClosedLoopConfig,
                    title: str = "", every: int = 2, n_std: float = 2.0) -> pathlib.Path:
     """An animated GIF of ``run``, one frame every ``every`` steps (matplotlib's Pillow

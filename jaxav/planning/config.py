@@ -58,8 +58,11 @@ class PlannerConfig:
     p_safe: float = 0.99  # built problems get risk_bound = 1 - p_safe; the compiled planner reads the problem's
     chance_constraint: bool = True  # False: CL-RRT (exact collision test only)
     obstacle_cov: Matrix2 | None = None  # None: the belief's S_j; else one fixed S for all obstacles (CC-RRT)
-    initial_cov: Matrix3 = ((0.2, 0.0, 0.0), (0.0, 0.2, 0.0), (0.0, 0.0, 0.1))  # ego pose, for built problems
-    pose_noise: Matrix3 = ((0.02, 0.01, 0.0), (0.01, 0.02, 0.0), (0.0, 0.0, 0.01))  # Q per step (Eq. 16)
+    # The ego pose model (Eq. 16-17), calibrated against the tracking errors the closed loop measures
+    # (docs/architecture.md, "The ego's pose model"); the authors' diag(0.2, 0.2, 0.1) and
+    # ((0.02, 0.01, 0), (0.01, 0.02, 0), (0, 0, 0.01)) are 2.5-6x those errors in standard deviation.
+    initial_cov: Matrix3 = ((0.05, 0.0, 0.0), (0.0, 0.05, 0.0), (0.0, 0.0, 0.02))  # ego pose, for built problems
+    pose_noise: Matrix3 = ((0.01, 0.005, 0.0), (0.005, 0.01, 0.0), (0.0, 0.0, 0.005))  # Q per step (Eq. 16)
     closed_loop_covariance: bool = True  # Jacobian of motion model + steering law (False: motion model alone)
     max_entropy: float = 0.6  # nats; a detection above both thresholds is a misdetection ...
     max_mutual_info: float = 0.1  # nats; ... and is dropped (inf disables the filter)

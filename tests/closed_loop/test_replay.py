@@ -37,3 +37,16 @@ def test_replay_reproduces_the_episode_and_draws_it(tmp_path):
     gif = R.save_animation(tmp_path / "episode.gif", run, scenario, cfg, every=3)
     with Image.open(gif) as image:
         assert image.n_frames == len(range(0, steps + 1, 3))
+
+    # Tracking errors: per executed step of a cycle with a path, the executed pose against
+    # the waypoint at the same time, turned into the waypoint's frame (a rotation: lengths
+    # and the covariance's trace are kept). The first row is step 1 of the first such cycle.
+    rows = R.tracking_errors(run, cfg)
+    assert len(rows) > 0 and set(rows[:, 0].astype(int)) <= set(range(1, cfg.replan_every + 1))
+    c = next(c for c in range(len(run.iterations)) if int(run.paths.valid[c].sum()) > cfg.replan_every)
+    waypoint, cov = run.paths.states[c][1], run.paths.covs[c][1]
+    executed = ep.ego[c * cfg.replan_every + 1, :2]
+    assert rows[0, 0] == 1
+    np.testing.assert_allclose(np.hypot(rows[0, 1], rows[0, 2]), np.linalg.norm(executed - waypoint[:2]), rtol=1e-5,
+                               atol=1e-6)
+    np.testing.assert_allclose(rows[0, 4] ** 2 + rows[0, 5] ** 2, np.trace(cov[:2, :2]), rtol=1e-5)

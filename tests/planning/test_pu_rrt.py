@@ -270,7 +270,10 @@ def test_small_budget_overflows_without_breaking_the_tree():
 def test_numpy_baseline_grows_the_same_tree():
     cfg = dataclasses.replace(CFG, max_iterations=12, max_nodes=1500, **BaselinePlanner.PAPER)
     problem = make_problem(LANE_CHANGE)
-    key = jax.random.key(1)
+    # A key whose candidate rankings have no near-tie: float32 (JAX) and float64 (NumPy)
+    # may order two candidates whose scores agree to 6 digits differently, and the trees
+    # then part (keys 1 and 3 part so under the default pose model, at one node each).
+    key = jax.random.key(2)
     result = jax.jit(make_planner(cfg))(key, problem)
     samples = np.asarray(sample_targets(key, problem, risk.kept_obstacles(problem.obstacles, cfg), cfg))
     base = BaselinePlanner(cfg).plan(jax.device_get(problem), samples)
