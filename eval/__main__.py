@@ -196,6 +196,8 @@ def _replay_inputs(parser: argparse.ArgumentParser, cfg, planner_name: str | Non
 
 
 def tracking(argv: list[str]) -> int:
+    from tqdm import tqdm
+
     from jaxav.closed_loop import replay as replay_lib
     from jaxav.closed_loop import sweep
 
@@ -212,11 +214,14 @@ def tracking(argv: list[str]) -> int:
         parser.error(f"--episodes {args.episodes}: expected 1 to {cfg.episodes}")
     loop, perceive = _replay_inputs(parser, cfg, args.planner, args.model)
     rows = []
+    bar = tqdm(total=len(cfg.sets) * args.episodes, unit="episode", desc="replays")
     for i in range(len(cfg.sets)):
         keys, scenarios = sweep.sample_set(cfg, i)
         for e in range(args.episodes):
             run = replay_lib.replay(loop, perceive, keys[e], jax.tree.map(lambda x, e=e: x[e], scenarios))
             rows.append(replay_lib.tracking_errors(run, loop))
+            bar.update()
+    bar.close()
     errors = np.concatenate(rows)
     steps = []
     for k in range(1, loop.replan_every + 1):
