@@ -60,7 +60,7 @@ class PlannerConfig:
     obstacle_cov: Matrix2 | None = None  # None: the belief's S_j; else one fixed S for all obstacles (CC-RRT)
     # The ego pose model (Eq. 16-17), calibrated against the tracking errors the closed loop measures
     # (docs/architecture.md, "The ego's pose model"); the authors' diag(0.2, 0.2, 0.1) and
-    # ((0.02, 0.01, 0), (0.01, 0.02, 0), (0, 0, 0.01)) are 2.5-6x those errors in standard deviation.
+    # ((0.02, 0.01, 0), (0.01, 0.02, 0), (0, 0, 0.01)) are 2-6x those errors in standard deviation.
     initial_cov: Matrix3 = ((0.05, 0.0, 0.0), (0.0, 0.05, 0.0), (0.0, 0.0, 0.02))  # ego pose, for built problems
     pose_noise: Matrix3 = ((0.01, 0.005, 0.0), (0.005, 0.01, 0.0), (0.0, 0.0, 0.005))  # Q per step (Eq. 16)
     closed_loop_covariance: bool = True  # Jacobian of motion model + steering law (False: motion model alone)
