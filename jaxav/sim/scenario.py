@@ -5,7 +5,7 @@ ego vehicle must change lanes to reach a goal 30-60 m ahead. World frame: x alon
 road (the ego starts at x = 0), y to the left with y = 0 at the right road edge, z up
 with the ground at z = 0. Lane ``i`` is centred at ``(i + 0.5) * lane_width``.
 
-``sample(key, cfg)`` is jitted (``cfg`` is static) and vmaps over keys. Vehicles are
+``sample(key, cfg)`` is jittable (``cfg`` is static) and vmaps over keys. Vehicles are
 placed lane by lane with positive bumper-to-bumper gaps, so that no two boxes overlap by
 construction; the ``valid`` mask marks which of the ``max_vehicles`` slots are used.
 
@@ -22,7 +22,6 @@ harder than 3 m/s^2 at t = 0 for a sixth to a half of the moving cars.
 from __future__ import annotations
 
 import dataclasses
-import functools
 
 import jax
 import jax.numpy as jnp
@@ -182,10 +181,8 @@ def _sample_clutter(key: jax.Array, cfg: ScenarioConfig) -> Clutter:
     return Clutter(boxes=boxes, kind=kind, valid=valid)
 
 
-@functools.partial(jax.jit, static_argnames="cfg")
 def sample(key: jax.Array, cfg: ScenarioConfig) -> Scenario:
-    """Samples one scenario (compiled once per ``cfg``: op by op it is hundreds of small
-    dispatches); vmap over ``key`` for a batch."""
+    """Samples one scenario. Jittable with ``cfg`` static; vmap over ``key`` for a batch."""
     k_lane, k_goal_lane, k_goal, k_speed, k_veh, k_clut = jax.random.split(key, 6)
     ego_lane = jax.random.randint(k_lane, (), 0, cfg.num_lanes).astype(jnp.int32)
     # The goal is in an adjacent lane: a lane change is always required.

@@ -131,10 +131,8 @@ def test_equilibrium_start_keeps_the_scene_and_nobody_brakes_at_t0():
     dense = dict(num_vehicles=(20, 24), gap_min=2.5, gap_mean_extra=4.0, stopped_prob=0.2)
     new = jax.vmap(lambda k: sample(k, ScenarioConfig(**dense)))(keys)
     old = jax.vmap(lambda k: sample(k, ScenarioConfig(traffic_start="headway_cap", **dense)))(keys)
-    for field in ("valid", "stopped"):
+    for field in ("boxes", "desired_speed", "valid", "stopped"):
         np.testing.assert_array_equal(getattr(new.vehicles, field), getattr(old.vehicles, field))
-    for field in ("boxes", "desired_speed"):  # two compiled programs: equal up to float32 rounding
-        np.testing.assert_allclose(getattr(new.vehicles, field), getattr(old.vehicles, field), rtol=1e-6, atol=1e-5)
     cfg = traffic.TrafficConfig()
 
     def accels(s):
