@@ -9,7 +9,8 @@ The three planners run the same code; they differ only in these fields
 - CL-RRT: no chance test (exact collision test only), no obstacle uncertainty, no risk
   term in the cost.
 
-Defaults are the authors' parameters (docs/reference.md) where they exist.
+Defaults are the authors' parameters (docs/reference.md) where they exist, except the ego's
+pose model (``initial_cov``, ``pose_noise``), calibrated against measured tracking errors.
 """
 
 from __future__ import annotations
