@@ -19,6 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxav import geometry
 from jaxav.closed_loop import rollout
 from jaxav.planning.pu_rrt import make_replanner
 from jaxav.planning.types import Path
@@ -87,19 +88,18 @@ def tracking_errors(run: Replay, cfg: rollout.ClosedLoopConfig) -> np.ndarray:
     then drives the stopping manoeuvre, not a plan)."""
     rows, steps = [], cfg.replan_every
     for c in range(len(run.iterations)):
-        states, covs, times = run.paths.states[c], run.paths.covs[c], run.paths.time[c]
+        times = run.paths.time[c]
         if int(run.paths.valid[c].sum()) <= steps:
             continue
-        for k in range(1, steps + 1):
-            if c * steps + k > int(run.episode.steps) or abs(times[k] - k * cfg.env.dt) > 1e-3:
-                break
-            yaw = states[k, 2]
-            frame = np.array([[np.cos(yaw), np.sin(yaw)], [-np.sin(yaw), np.cos(yaw)]])
-            error = frame @ (run.episode.ego[c * steps + k, :2] - states[k, :2])
-            sd = np.sqrt(np.diag(frame @ covs[k, :2, :2] @ frame.T))
-            yaw_error = (run.episode.ego[c * steps + k, 2] - yaw + np.pi) % (2 * np.pi) - np.pi
-            rows.append((k, *error, yaw_error, *sd, np.sqrt(covs[k, 2, 2])))
-    return np.asarray(rows, np.float64).reshape(-1, 7)
+        k = np.arange(1, steps + 1)
+        k = k[(c * steps + k <= int(run.episode.steps)) & (np.abs(times[k] - k * cfg.env.dt) <= 1e-3)]
+        waypoints, covs = run.paths.states[c][k, :3], run.paths.covs[c][k]
+        errors = jax.vmap(geometry.transform_poses)(run.episode.ego[c * steps + k, :3], waypoints)
+        rot = geometry.rotation_2d(-waypoints[:, 2])
+        local = jnp.einsum("kij,kjl,kml->kim", rot, covs[:, :2, :2], rot)
+        sd = jnp.sqrt(jnp.stack([local[:, 0, 0], local[:, 1, 1], covs[:, 2, 2]], -1))
+        rows.append(np.concatenate([k[:, None], np.asarray(errors), np.asarray(sd)], -1))
+    return np.concatenate(rows, 0) if rows else np.zeros((0, 7))
 
 
 def save_animation(path: str | pathlib.Path, run: Replay, scenario: Scenario, cfg: rollout.ClosedLoopConfig,
