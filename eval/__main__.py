@@ -31,7 +31,7 @@ import time
 import jax
 import numpy as np
 
-from jaxav import checkpoint
+from jaxav import checkpoint, files
 from jaxav.config import ConfigError, apply_overrides, load_config
 from jaxav.perception.surrogate import SurrogateError
 
@@ -88,8 +88,7 @@ def compare(argv: list[str]) -> int:
     if table.count("\n") < 2:
         parser.error(f"{args.a} and {args.b} share no (set, planner) row")
     if args.out:
-        pathlib.Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-        pathlib.Path(args.out).write_text(table + "\n")
+        files.atomic_write(args.out, (table + "\n").encode())
     print(table)
     return 0
 
@@ -259,14 +258,22 @@ def traffic(argv: list[str]) -> int:
             rows.append((s.name, start, survey.survey(key, scenario, cfg.loop.env, args.scenes)))
     table = survey.format_table(rows)
     if args.out:
-        pathlib.Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-        pathlib.Path(args.out).write_text(table + "\n")
+        files.atomic_write(args.out, (table + "\n").encode())
     print(table)
     return 0
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Runs the subcommand of ``argv``; an output that cannot be written (a file where
+    a folder belongs, a full disk) is a one-line error, exit status 1."""
     argv = sys.argv[1:] if argv is None else argv
+    try:
+        return _subcommand(argv)
+    except files.OutputError as e:
+        sys.exit(f"python -m eval: error: {e}")
+
+
+def _subcommand(argv: list[str]) -> int:
     if argv[:1] == ["detector"]:
         from eval import detector
 

@@ -25,7 +25,7 @@ import pathlib
 
 import jax
 
-from jaxav import checkpoint
+from jaxav import checkpoint, files
 from jaxav.data import dataset, kitti
 from jaxav.perception import metrics, scoring
 from jaxav.perception import surrogate as surrogate_lib
@@ -49,7 +49,7 @@ KEY_METRICS = (
 
 
 def _write_json(path: pathlib.Path, results: dict[str, float]) -> None:
-    path.write_text(to_json(results, indent=2) + "\n")
+    files.atomic_write(path, (to_json(results, indent=2) + "\n").encode())
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -79,8 +79,7 @@ def main(argv: list[str] | None = None) -> int:
     except checkpoint.CheckpointError as e:
         parser.error(str(e))
     data_cfg, batch_size = train_cfg.data, train_cfg.eval_batch_size
-    out = pathlib.Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = files.output_dir(args.out, "--out")
     key = jax.random.key(args.seed)
 
     val = dataset.make_source(data_cfg, "val")
@@ -91,7 +90,7 @@ def main(argv: list[str] | None = None) -> int:
     results = metrics.evaluate(matches)
     _write_json(out / "metrics.json", results)
     table = metrics.format_markdown(results)
-    (out / "metrics.md").write_text(table)
+    files.atomic_write(out / "metrics.md", table.encode())
     print(f"Detector {model_dir} on {len(matches)} val frames:\n\n{table}")
 
     profiles = scoring.uncertainty_profiles(matches)
@@ -123,7 +122,7 @@ def main(argv: list[str] | None = None) -> int:
         comparison = scoring.comparison_markdown(
             {"detector": results_held_out, "surrogate": surrogate_results}, KEY_METRICS
         )
-        (out / "surrogate.md").write_text(comparison)
+        files.atomic_write(out / "surrogate.md", comparison.encode())
         print(f"Surrogate {path} ({surrogate.features.shape[0]} records, all {len(matches)} frames). Fidelity: a "
               f"surrogate fitted to the first {half} frames against the detector on the other {len(held_out)}:\n")
         print(comparison)

@@ -1,11 +1,13 @@
 """Generated bad inputs at the entry points that read from outside: KITTI label lines,
-calibration text and velodyne bytes, configuration overrides, and planning problems.
+calibration text and velodyne bytes, configuration overrides, planning problems, and
+saved sweep chunks.
 Each must give the project's own error naming the file or field, or a defined result;
 never a foreign exception, never a silent wrong one.
 
 A few seconds per property by default; ``JAXAV_FUZZ_EXAMPLES=N`` runs N examples each.
 """
 
+import io
 import os
 
 import jax
@@ -15,10 +17,13 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from jaxav.closed_loop import rollout, sweep
 from jaxav.config import ConfigError, apply_overrides, load_config
 from jaxav.data import kitti
+from jaxav.datatypes import belief_from_boxes
 from jaxav.planning import ProblemError, validate_problem
 from jaxav.planning.problem import passes_checks
+from tests.closed_loop.test_rollout import _episodes
 from tests.planning.conftest import LANE_CHANGE, make_problem
 
 EXAMPLES = int(os.environ.get("JAXAV_FUZZ_EXAMPLES", "40"))
@@ -125,3 +130,42 @@ def test_the_compiled_planner_and_validate_problem_reject_exactly_the_same_probl
         assert ok, f"{name}[{index}] = {value}: the compiled check fails, validate_problem accepts"
     except ProblemError as e:
         assert not ok, f"{name}[{index}] = {value}: validate_problem rejects ({e}), the compiled check passes"
+
+
+@pytest.fixture(scope="module")
+def chunk(tmp_path_factory):
+    """A saved chunk of two hand-made episodes: its bytes and its episodes."""
+    beliefs = belief_from_boxes(np.zeros((3, 7)), np.zeros(3), np.ones(3, bool), 3)
+    episodes = _episodes([False, True], [True, False], np.full((2, 4), 1e-3), np.ones((2, 4), bool), [1.0, 2.0])
+    episodes = episodes.replace(beliefs=jax.tree.map(lambda x: np.broadcast_to(np.asarray(x), (2, 1) + x.shape),
+                                                     beliefs))
+    path = rollout.save_episodes(tmp_path_factory.mktemp("chunk") / "c.npz", episodes, wall_s=1.0)
+    return path.read_bytes(), rollout.load_episodes(path)[0]
+
+
+@FUZZ
+@given(cut=st.integers(0, 10**5), flips=st.lists(st.tuples(st.integers(0, 10**5), st.integers(1, 255)), max_size=3),
+       foreign=st.sampled_from(["", "risk", "beliefs.valid"]))
+def test_a_damaged_or_foreign_chunk_reads_back_whole_or_is_computed_again(tmp_path_factory, chunk, cut, flips, foreign):
+    """A chunk cut short, with flipped bytes, or with an array of another shape: the
+    saved episodes exactly, or None with a line naming the file; never an exception."""
+    data, episodes = chunk
+    path = tmp_path_factory.mktemp("bad") / "c.npz"
+    if foreign:
+        arrays = dict(np.load(io.BytesIO(data)))
+        arrays[foreign] = arrays[foreign][..., :1]
+        buffer = io.BytesIO()
+        np.savez(buffer, **arrays)
+        data = buffer.getvalue()
+    damaged = bytearray(data[:cut])
+    for at, mask in flips:
+        if damaged:
+            damaged[at % len(damaged)] ^= mask
+    path.write_bytes(bytes(damaged))
+    said = []
+    saved = sweep.saved_chunk(path, episodes, said.append)
+    if saved is None:
+        assert len(said) == 1 and said[0].startswith(f"{path}: unreadable (")
+    else:
+        assert not foreign and jax.tree.structure(saved[0]) == jax.tree.structure(episodes)
+        assert all(np.array_equal(a, b) for a, b in zip(jax.tree.leaves(saved[0]), jax.tree.leaves(episodes)))

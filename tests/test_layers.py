@@ -7,11 +7,12 @@ import pathlib
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
-FOUNDATION = {"jaxav.config", "jaxav.geometry", "jaxav.checkpoint"}
+FOUNDATION = {"jaxav.config", "jaxav.files", "jaxav.geometry", "jaxav.checkpoint"}
 # Each unit (a jaxav package, a foundation module, a command-line package) and the units
 # it may import besides itself. Read top to bottom, it is the stack.
 ALLOWED = {
     "jaxav.config": set(),
+    "jaxav.files": set(),
     "jaxav.geometry": set(),
     "jaxav.checkpoint": {"jaxav.config"},
     "jaxav.datatypes": FOUNDATION,

@@ -5,12 +5,14 @@ configuration errors, ``python -m eval compare`` and ``python -m eval scene``.""
 import csv
 import dataclasses
 import json
+import os
 
 import jax
 import numpy as np
 import pytest
 
 from eval.__main__ import main
+from jaxav import files
 from jaxav.closed_loop import rollout, sweep
 from jaxav.closed_loop.perceive import make_perceive
 from jaxav.config import load_config
@@ -46,8 +48,33 @@ def test_closed_loop_main_job_writes_the_tables_and_figures_and_resumes(tmp_path
     assert main(["--config", "configs/eval/tiny.py", "--out", str(tmp_path)]) == 0
     assert made == [] and (tmp_path / "table.md").read_text() == table
 
-    # A truncated chunk (a full disk, a copy cut short) is computed again, and said so.
+    # Killed while writing its last chunk (half a temporary file on the disk, no outputs):
+    # run again, it computes that chunk and gives the same outputs.
     monkeypatch.undo()
+    last = max((tmp_path / "chunks").glob("*.npz"), key=lambda p: p.stat().st_mtime_ns)
+    saved = dict(np.load(last))
+    last.unlink()
+    for name in ("table.md", "results.json", "results.csv"):
+        (tmp_path / name).unlink()
+
+    class Killed(BaseException):
+        pass
+
+    def killed(path, data):
+        path.with_name(f".{path.name}.{os.getpid()}.tmp").write_bytes(data[:len(data) // 2])
+        raise Killed
+
+    monkeypatch.setattr(files, "atomic_write", killed)
+    with pytest.raises(Killed):
+        main(["--config", "configs/eval/tiny.py", "--out", str(tmp_path)])
+    monkeypatch.undo()
+    assert main(["--config", "configs/eval/tiny.py", "--out", str(tmp_path)]) == 0
+    assert (tmp_path / "table.md").read_text() == table
+    again = np.load(last)
+    assert set(again.files) == set(saved) and all(
+        np.array_equal(again[k], saved[k]) for k in saved if k != "extra.wall_s")
+
+    # A truncated chunk (a full disk, a copy cut short) is computed again, and said so.
     broken = sorted((tmp_path / "chunks").glob("t1-pu_rrt-*.npz"))[0]
     broken.write_bytes(broken.read_bytes()[:1000])
     capsys.readouterr()
@@ -96,6 +123,12 @@ def test_closed_loop_main_job_reports_bad_input_in_one_line(tmp_path, capsys):
               "--model", str(tmp_path / "missing"), "--out", str(tmp_path)])
     assert exit_info.value.code == 2
     assert "missing" in capsys.readouterr().err
+    for out in (tmp_path / "file", tmp_path / "file" / "sub", tmp_path / "chunk_file"):  # checked before any work
+        (tmp_path / "file").write_text("")
+        (tmp_path / "chunk_file").mkdir(exist_ok=True)
+        (tmp_path / "chunk_file" / "chunks").write_text("")
+        with pytest.raises(SystemExit, match=rf"python -m eval: error: --out {out}"):
+            main(["--config", "configs/eval/tiny.py", "--out", str(out)])
 
 
 def test_scene_writes_the_figure_and_a_summary(tmp_path, capsys):

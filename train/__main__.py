@@ -12,7 +12,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from jaxav import checkpoint
+from jaxav import checkpoint, files
 from jaxav.config import ConfigError
 from jaxav.data.kitti import KittiFormatError
 from train import config as config_lib
@@ -34,7 +34,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(str(e))
     try:
         results = train_and_evaluate(cfg, args.workdir)
-    except (TrainingError, KittiFormatError, checkpoint.CheckpointError) as e:
+    except (TrainingError, KittiFormatError, checkpoint.CheckpointError, files.OutputError) as e:
         parser.exit(1, f"python -m train: error: {e}\n")
     print(to_json({k: results[k] for k in SUMMARY if k in results}))
     return 0

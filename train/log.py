@@ -17,6 +17,8 @@ from typing import Any
 
 from tensorboardX import SummaryWriter
 
+from jaxav import files
+
 METRICS_FILE = "metrics.jsonl"
 TENSORBOARD_DIR = "tensorboard"
 
@@ -50,9 +52,7 @@ class MetricsLog:
         self.path = workdir / METRICS_FILE
         if self.path.exists():
             kept = [r for r in read_records(self.path) if r.get("step", math.inf) <= start_step]
-            tmp = self.path.with_suffix(".tmp")
-            tmp.write_text("".join(to_json(r) + "\n" for r in kept))
-            os.replace(tmp, self.path)
+            files.atomic_write(self.path, "".join(to_json(r) + "\n" for r in kept).encode())
         self.file = self.path.open("a")
         self.writer = SummaryWriter(str(workdir / TENSORBOARD_DIR), purge_step=start_step if start_step else None)
 

@@ -36,7 +36,7 @@ import orbax.checkpoint as ocp
 from flax import nnx
 from tqdm import tqdm
 
-from jaxav import checkpoint
+from jaxav import checkpoint, files
 from jaxav.data import dataset
 from train import schedule, validation
 from train import step as step_lib
@@ -257,10 +257,9 @@ def train_and_evaluate(cfg: TrainConfig, workdir: str | pathlib.Path) -> dict[st
     """Trains ``cfg`` in ``workdir`` (resuming from its newest checkpoint), evaluates the
     final model on the val split, writes ``eval.json`` and ``model/``, and returns the
     metrics."""
-    workdir = pathlib.Path(workdir)
-    workdir.mkdir(parents=True, exist_ok=True)
-    train_source = dataset.make_source(cfg.data, "train")
+    train_source = dataset.make_source(cfg.data, "train")  # bad data is an error before the workdir exists
     val_split = dataset.make_source(cfg.data, "val")
+    workdir = files.output_dir(workdir, "--workdir")
     graphdef, abstract_params = step_lib.abstract_model(cfg.model)
     run = Run(
         cfg=cfg,
@@ -282,7 +281,7 @@ def train_and_evaluate(cfg: TrainConfig, workdir: str | pathlib.Path) -> dict[st
             log.close()
         if results is None:  # resumed from the final checkpoint, whose evaluation is logged already
             results = _evaluate(run, state)
-        (workdir / EVAL_FILE).write_text(to_json({"step": run.total, **results}, indent=2) + "\n")
+        files.atomic_write(workdir / EVAL_FILE, (to_json({"step": run.total, **results}, indent=2) + "\n").encode())
         info = {"steps": run.total, "train_time_s": train_time, "train_config": checkpoint.config_to_dict(cfg)}
         model = nnx.merge(graphdef, state.params)
         checkpoint.save_model(workdir / MODEL_DIR, model, cfg.model, info, overwrite=True)

@@ -14,12 +14,13 @@ from __future__ import annotations
 
 import dataclasses
 import pathlib
+import tempfile
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxav import geometry
+from jaxav import files, geometry
 from jaxav.closed_loop import rollout
 from jaxav.planning.pu_rrt import make_replanner
 from jaxav.planning.types import Path
@@ -161,8 +162,8 @@ def save_animation(path: str | pathlib.Path, run: Replay, scenario: Scenario, cf
         ax_risk.set_ylabel("judged risk")
 
     animation = FuncAnimation(fig, frame, frames=range(0, steps_taken + 1, every))
-    path = pathlib.Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    animation.save(path, writer=PillowWriter(fps=round(1.0 / (dt * every))))
-    plt.close(fig)
-    return path
+    with tempfile.TemporaryDirectory() as scratch:  # Pillow writes a path: written there, then moved atomically
+        drawn = pathlib.Path(scratch) / "replay.gif"
+        animation.save(drawn, writer=PillowWriter(fps=round(1.0 / (dt * every))))
+        plt.close(fig)
+        return files.atomic_write(path, drawn.read_bytes())

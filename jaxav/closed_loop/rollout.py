@@ -43,7 +43,7 @@ import numpy as np
 from flax import struct
 from jax.sharding import Mesh, PartitionSpec
 
-from jaxav import geometry
+from jaxav import files, geometry
 from jaxav.closed_loop.perceive import PerceptionConfig, remember
 from jaxav.config import check_fields
 from jaxav.datatypes import ObstacleBelief, Road
@@ -130,22 +130,22 @@ class Episodes:
 
 def save_episodes(path: str | os.PathLike, episodes: Episodes, **extra: float) -> pathlib.Path:
     """Writes ``episodes`` (and the scalars ``extra``) to the ``.npz`` file ``path``
-    atomically: a temporary file beside it, then renamed into place."""
-    path = pathlib.Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    atomically (``jaxav.files.atomic_write``)."""
     arrays = {f.name: getattr(episodes, f.name) for f in dataclasses.fields(Episodes) if f.name != "beliefs"}
     arrays |= {f"beliefs.{f.name}": getattr(episodes.beliefs, f.name) for f in dataclasses.fields(ObstacleBelief)}
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as f:
-        np.savez(f, **{k: np.asarray(v) for k, v in arrays.items()}, **{f"extra.{k}": v for k, v in extra.items()})
-    os.replace(tmp, path)
-    return path
+    return files.atomic_write_npz(path, **{k: np.asarray(v) for k, v in arrays.items()},
+                                  **{f"extra.{k}": v for k, v in extra.items()})
 
 
 def load_episodes(path: str | os.PathLike) -> tuple[Episodes, dict[str, float]]:
-    """``(episodes, extra)`` as ``save_episodes`` wrote them to ``path``."""
-    with np.load(path) as data:
-        arrays = {name: data[name] for name in data.files}
+    """``(episodes, extra)`` as ``save_episodes`` wrote them to ``path``;
+    ``jaxav.files.UnreadableFileError`` naming the file for one that does not read back
+    whole or lacks an array."""
+    arrays = files.load_npz(path)
+    names = [f"beliefs.{f.name}" for f in dataclasses.fields(ObstacleBelief)]
+    names += [f.name for f in dataclasses.fields(Episodes) if f.name != "beliefs"]
+    if missing := [name for name in names if name not in arrays]:
+        raise files.UnreadableFileError(f"{path}: no array {missing[0]!r}; not a file of episodes")
     belief = ObstacleBelief(**{f.name: arrays[f"beliefs.{f.name}"] for f in dataclasses.fields(ObstacleBelief)})
     fields = {f.name: arrays[f.name] for f in dataclasses.fields(Episodes) if f.name != "beliefs"}
     extra = {k.removeprefix("extra."): float(v) for k, v in arrays.items() if k.startswith("extra.")}
@@ -399,6 +399,11 @@ class Rollout:
             raise ValueError(f"a batch of {keys.shape[0]} episodes is not a multiple of devices x group_size = "
                              f"{self.multiple}")
         return self.run(keys, scenarios, self._risk_bound(keys, p_safe))
+
+    def shapes(self, keys: jax.Array, scenarios: Scenario) -> Episodes:
+        """The shapes and dtypes (``jax.ShapeDtypeStruct``) of the episodes of ``keys``
+        and ``scenarios``, without computing them."""
+        return jax.eval_shape(self.local, keys, scenarios, self._risk_bound(keys, None))
 
     def stablehlo(self, keys: jax.Array, scenarios: Scenario) -> str:
         """The StableHLO text (no debug information) of the one-device computation for

@@ -31,17 +31,18 @@ from __future__ import annotations
 import csv
 import dataclasses
 import hashlib
+import io
 import json
 import pathlib
 import time
-import zipfile
+from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 from tqdm import tqdm
 
-from jaxav import checkpoint
+from jaxav import checkpoint, files
 from jaxav.closed_loop import outcomes, rollout
 from jaxav.closed_loop.perceive import make_perceive
 from jaxav.config import ConfigError, check_fields
@@ -147,23 +148,34 @@ def _runs(cfg: EvalConfig) -> list[tuple[str, PlannerConfig, int]]:
     return runs
 
 
-def _saved_chunk(path: pathlib.Path, bar: tqdm) -> tuple[rollout.Episodes, dict[str, float]] | None:
-    """The episodes and extras of the chunk saved at ``path``, or None when there is none
-    or it does not read back whole (a truncated or foreign file: recomputed, and said)."""
+def saved_chunk(path: pathlib.Path, expected: rollout.Episodes, say: Callable[[str], None] = print
+                ) -> tuple[rollout.Episodes, dict[str, float]] | None:
+    """The episodes and extras of the chunk saved at ``path``, or None when there is none,
+    it does not read back whole, or its arrays are not of the ``expected`` shapes and
+    dtypes (``Rollout.shapes``): a truncated, damaged or foreign file is computed again,
+    and ``say`` says so."""
     if not path.is_file():
         return None
     try:
-        return rollout.load_episodes(path)
-    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as e:
-        bar.write(f"{path}: unreadable ({type(e).__name__}: {e}); computing it again")
+        episodes, extra = rollout.load_episodes(path)
+    except files.UnreadableFileError as e:
+        say(f"{e}; computing it again")
         return None
+    if _layout(episodes) != _layout(expected):
+        say(f"{path}: unreadable (its arrays are not of the shapes and dtypes this run computes); computing it again")
+        return None
+    return episodes, extra
+
+
+def _layout(tree) -> list[tuple]:
+    return [(a.shape, a.dtype) for a in jax.tree.leaves(tree)]
 
 
 def run_sweep(cfg: EvalConfig, model_dir: str | pathlib.Path | None, out: str | pathlib.Path,
         progress: bool = True) -> dict:
     """Runs the evaluation (module docstring) and writes its outputs under ``out``."""
-    out = pathlib.Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = files.output_dir(out, "--out")
+    files.output_dir(out / "chunks", "--out")  # before the first chunk is computed
     model, surrogate = load_perception_inputs(cfg, model_dir)
     perceive = make_perceive(cfg.loop.perception, model=model, surrogate=surrogate)
     sets = [sample_set(cfg, i) for i in range(len(cfg.sets))]
@@ -181,12 +193,13 @@ def run_sweep(cfg: EvalConfig, model_dir: str | pathlib.Path | None, out: str | 
         if shared not in rollouts:
             rollouts[shared] = rollout.make_rollout(dataclasses.replace(cfg.loop, planner=shared), perceive)
         run = rollouts[shared]
-        computation = run.stablehlo(*jax.tree.map(lambda x: x[:cfg.chunk], sets[index]))  # every chunk's shape
+        first_chunk = jax.tree.map(lambda x: x[:cfg.chunk], sets[index])  # of every chunk's shape
+        computation, expected = run.stablehlo(*first_chunk), run.shapes(*first_chunk)
         chunks, wall = [], 0.0
         for c in range(0, cfg.episodes, cfg.chunk):
             part = jax.tree.map(lambda x: x[c:c + cfg.chunk], sets[index])
             path = out / chunk_path(name, label, c, *part, planner.p_safe, computation)
-            saved = _saved_chunk(path, bar)
+            saved = saved_chunk(path, expected, bar.write)
             if saved is not None:
                 ep, extra = saved
             else:
@@ -259,14 +272,15 @@ def write_outputs(cfg: EvalConfig, results: dict, out: pathlib.Path, paired: lis
     table += outcomes.format_table(results, outcomes.FAULT_COLUMNS, True) + "\n"
     if paired:
         table += "\n## Paired comparison on the same episodes\n\n" + outcomes.paired_table(paired) + "\n"
-    (out / "table.md").write_text(table)
+    files.atomic_write(out / "table.md", table.encode())
     record = {"config": checkpoint.config_to_dict(cfg), "results": results,
               "paired": [dict(zip(("set", "outcome", "a", "b"), r[:4]), **r[4]) for r in paired or []]}
-    (out / "results.json").write_text(json.dumps(record, indent=2, default=float) + "\n")
-    with open(out / "results.csv", "w", newline="") as f:
-        writer = csv.writer(f)
-        writer.writerow(["set", "planner", "metric", "value", "lo", "hi", "n"])
-        for set_name, planners in results.items():
-            for planner, summary in planners.items():
-                for metric, m in summary.items():
-                    writer.writerow([set_name, planner, metric, m["value"], m["lo"], m["hi"], m["n"]])
+    files.atomic_write(out / "results.json", (json.dumps(record, indent=2, default=float) + "\n").encode())
+    rows = io.StringIO(newline="")
+    writer = csv.writer(rows)
+    writer.writerow(["set", "planner", "metric", "value", "lo", "hi", "n"])
+    for set_name, planners in results.items():
+        for planner, summary in planners.items():
+            for metric, m in summary.items():
+                writer.writerow([set_name, planner, metric, m["value"], m["lo"], m["hi"], m["n"]])
+    files.atomic_write(out / "results.csv", rows.getvalue().encode())

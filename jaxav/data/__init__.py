@@ -1,5 +1,5 @@
 """LiDAR data: the KITTI object format (``kitti``), simulated datasets in that layout
-(``generate``, ``python -m jaxav.data.generate``) and the detector's batch pipeline
+(``generate``, ``python -m jaxav.data``) and the detector's batch pipeline
 (``dataset``)."""
 
 from jaxav.data import dataset, kitti

@@ -3,13 +3,13 @@
 Two sources give the same ``Frame``s:
 
 * ``KittiSource``: a KITTI-layout directory, real KITTI or ``python -m
-  jaxav.data.generate`` output, read with ``kitti.load_frame``. The split lists come
+  jaxav.data`` output, read with ``kitti.load_frame``. The split lists come
   from ``ImageSets/{train,val}.txt`` next to the split directory when that folder
   exists (a missing list, or a list naming a frame whose files are missing, is an
   error naming the path), else every frame of the directory is in every split.
 * ``SimulatedSource``: frames simulated on the fly with ``generate.simulate`` from
   ``generate.frame_key(seed, i)``, so frame ``i`` is the frame ``i`` that ``python -m
-  jaxav.data.generate`` would write with the same seed and configuration; the train
+  jaxav.data`` would write with the same seed and configuration; the train
   and val splits are ``generate.splits``. Vehicles with at least one LiDAR point are
   ``Car`` ground truth (as the generator labels them).
 

@@ -1,9 +1,7 @@
 """Simulated datasets in the KITTI object format.
 
-    python -m jaxav.data.generate --out DIR --num-frames N --seed S \\
-        [--config configs/sim/default.py] [--set scenario.num_lanes=3 --set lidar.NAME=VALUE]
-
-writes ``DIR/training/{velodyne,label_2,calib}/000000.*`` and then the split files
+``generate(DIR, N, seed, config)`` (the command line: ``python -m jaxav.data``) writes
+``DIR/training/{velodyne,label_2,calib}/000000.*`` and then the split files
 ``DIR/ImageSets/train.txt`` / ``val.txt`` (frame ``i`` is in val when ``i % 5 == 4``).
 
 Frame ``i`` is simulated from ``frame_key(seed, i) = fold_in(key(seed), i)``, split into
@@ -26,20 +24,17 @@ Labels: every valid vehicle with at least one LiDAR point is a ``Car``, with
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import functools
 import json
 import pathlib
-import sys
-import time
 
 import jax
 import numpy as np
 from tqdm import tqdm
 
 from jaxav import config as config_lib
-from jaxav import geometry
+from jaxav import files, geometry
 from jaxav.data import kitti
 from jaxav.datatypes import occlusion_level
 from jaxav.sim import lidar
@@ -170,25 +165,24 @@ def _check_manifest(out: pathlib.Path, seed: int, config: GenerateConfig) -> Non
                 f"recorded {recorded}, requested {manifest}"
             )
     else:
-        kitti.atomic_write(path, (json.dumps(manifest, indent=1) + "\n").encode())
+        files.atomic_write(path, (json.dumps(manifest, indent=1) + "\n").encode())
 
 
 def generate(out: str | pathlib.Path, num_frames: int, seed: int, config: GenerateConfig, progress: bool = True) -> int:
     """Writes the frames ``0 .. num_frames - 1`` that are not finished yet, then the
     split files (so they exist only once every frame does); returns how many frames
     were written."""
-    out = pathlib.Path(out)
+    out = files.output_dir(out, "--out")
     root = out / "training"
-    out.mkdir(parents=True, exist_ok=True)
     _check_manifest(out, seed, config)
-    kitti.remove_temp_files(out)
+    files.remove_temp_files(out)
     todo = [i for i in range(num_frames) if not is_finished(root, i)]
     with tqdm(total=num_frames, initial=num_frames - len(todo), unit="frame", disable=not progress) as bar:
         for i in todo:
             kitti.save_frame(root, i, to_kitti_frame(simulate(frame_key(seed, i), config)))
             bar.update()
     for split, members in splits(num_frames).items():
-        kitti.atomic_write(out / "ImageSets" / f"{split}.txt", "".join(f"{n}\n" for n in members).encode())
+        files.atomic_write(out / "ImageSets" / f"{split}.txt", "".join(f"{n}\n" for n in members).encode())
     return len(todo)
 
 
@@ -197,28 +191,3 @@ def default_config(config_path: str | pathlib.Path = DEFAULT_CONFIG, overrides: 
     the ``scenario.NAME=VALUE`` / ``lidar.NAME=VALUE`` overrides."""
     base = GenerateConfig(scenario=config_lib.load_config(config_path), lidar=lidar.LidarConfig.hdl64())
     return config_lib.apply_overrides(base, overrides)
-
-
-def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(prog="python -m jaxav.data.generate", description=__doc__.split("\n")[0])
-    parser.add_argument("--out", required=True, help="dataset directory (created; resumed if it exists)")
-    parser.add_argument("--num-frames", type=int, required=True)
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--config", default=str(DEFAULT_CONFIG), help="scenario config file")
-    parser.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
-                        help="override, e.g. scenario.num_lanes=3 or lidar.NAME=VALUE (repeatable)")  # fmt: skip
-    args = parser.parse_args(argv)
-    if args.num_frames < 1:
-        parser.error(f"--num-frames {args.num_frames}: must be at least 1")
-    try:
-        config = default_config(args.config, tuple(args.set))
-        start = time.perf_counter()
-        written = generate(args.out, args.num_frames, args.seed, config)
-    except ValueError as error:  # KittiFormatError, ConfigError and a manifest mismatch
-        sys.exit(f"error: {error}")
-    seconds = time.perf_counter() - start
-    print(f"wrote {written} frame(s) to {args.out} in {seconds:.1f} s ({written / max(seconds, 1e-9):.2f} frames/s)")
-
-
-if __name__ == "__main__":
-    main()

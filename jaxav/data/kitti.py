@@ -18,9 +18,8 @@ velodyne frame, z at the box centre, yaw about +z from +x) and ``save_frame`` tu
 them back, exactly up to float rounding. ``DontCare`` regions have no 3D box: their
 LiDAR boxes are NaN and they are written with KITTI's sentinel 3D fields.
 
-Every writer replaces its file atomically (a temporary file in the same directory, then
-``os.replace``), so a killed writer leaves either the old file, the new one, or a stray
-hidden ``.NAME.PID.tmp`` file that ``remove_temp_files`` deletes. Malformed files raise
+Every writer replaces its file atomically (``jaxav.files.atomic_write``), so a killed
+writer leaves either the old file or the new one. Malformed files raise
 ``KittiFormatError`` naming the file and the problem.
 """
 
@@ -34,6 +33,7 @@ import warnings
 
 import numpy as np
 
+from jaxav import files
 from jaxav.geometry import wrap_angle
 
 VELODYNE_DIR, LABEL_DIR, CALIB_DIR = "velodyne", "label_2", "calib"
@@ -54,7 +54,6 @@ CALIB_SHAPES = {
     "Tr_velo_to_cam": (3, 4),
     "Tr_imu_to_velo": (3, 4),
 }
-_TEMP_PATTERN = re.compile(r"^\..+\.\d+\.tmp$")
 
 PathLike = str | os.PathLike
 
@@ -197,28 +196,6 @@ def list_frames(root: PathLike) -> list[str]:
     return sorted(p.stem for p in directory.iterdir() if re.fullmatch(r"\d{6}\.bin", p.name))
 
 
-def remove_temp_files(directory: PathLike) -> list[pathlib.Path]:
-    """Deletes the temporary files that killed ``atomic_write`` calls left anywhere
-    under ``directory``; returns their sorted paths. Not while another writer is active."""
-    stray = sorted(p for p in pathlib.Path(directory).rglob(".*.tmp") if _TEMP_PATTERN.match(p.name))
-    for path in stray:
-        path.unlink()
-    return stray
-
-
-def atomic_write(path: PathLike, data: bytes) -> None:
-    """Writes ``data`` to a temporary file next to ``path``, then renames it over
-    ``path``, creating the directory if needed."""
-    path = pathlib.Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    temp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        temp.write_bytes(data)
-        os.replace(temp, path)
-    finally:
-        temp.unlink(missing_ok=True)
-
-
 def _read_text(path: PathLike) -> str:
     try:
         return pathlib.Path(path).read_text()
@@ -310,7 +287,7 @@ def write_velodyne(path: PathLike, points: np.ndarray) -> None:
     points = np.asarray(points)
     if points.ndim != 2 or points.shape[1] != 4:
         raise KittiFormatError(f"{path}: points must have shape [N, 4], got {points.shape}")
-    atomic_write(path, np.ascontiguousarray(points, dtype="<f4").tobytes())
+    files.atomic_write(path, np.ascontiguousarray(points, dtype="<f4").tobytes())
 
 
 # ----------------------------------------------------------------------------- labels
@@ -399,7 +376,7 @@ def write_labels(path: PathLike, labels: Labels) -> None:
         if not np.isnan(labels.score[k]):
             fields.append(_fmt(labels.score[k]))
         lines.append(" ".join(fields) + "\n")
-    atomic_write(path, "".join(lines).encode())
+    files.atomic_write(path, "".join(lines).encode())
 
 
 # ----------------------------------------------------------------------------- calib
@@ -447,7 +424,7 @@ def write_calib(path: PathLike, calib: Calibration) -> None:
     lines = [f"{key}: " + " ".join(_fmt(v) for v in getattr(calib, key).reshape(-1)) + "\n" for key in CALIB_SHAPES
              if getattr(calib, key) is not None]
     lines += [f"{key}: {text}\n" for key, text in calib.extra]
-    atomic_write(path, "".join(lines).encode())
+    files.atomic_write(path, "".join(lines).encode())
 
 
 # ----------------------------------------------------------------------------- frames

@@ -33,7 +33,6 @@ from __future__ import annotations
 
 import os
 import pathlib
-import zipfile
 from collections.abc import Sequence
 
 import jax
@@ -42,7 +41,7 @@ import numpy as np
 from flax import struct
 from jax.scipy.special import gammaln, xlogy
 
-from jaxav import geometry
+from jaxav import files, geometry
 from jaxav.perception import metrics
 
 FORMAT = 1
@@ -285,16 +284,10 @@ _ARRAYS = tuple(name for name in Surrogate.__dataclass_fields__ if name != "num_
 
 
 def save(path: str | os.PathLike, surrogate: Surrogate) -> pathlib.Path:
-    """Writes ``surrogate`` to the ``.npz`` file ``path`` (a temporary file beside it,
-    then renamed into place) and returns the path."""
-    path = pathlib.Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
+    """Writes ``surrogate`` to the ``.npz`` file ``path`` atomically
+    (``jaxav.files.atomic_write``) and returns the path."""
     arrays = {name: np.asarray(getattr(surrogate, name)) for name in _ARRAYS}
-    with open(tmp, "wb") as f:
-        np.savez(f, format=FORMAT, num_rays=surrogate.num_rays, **arrays)
-    os.replace(tmp, path)
-    return path
+    return files.atomic_write_npz(path, format=FORMAT, num_rays=surrogate.num_rays, **arrays)
 
 
 def load(path: str | os.PathLike) -> Surrogate:
@@ -302,10 +295,9 @@ def load(path: str | os.PathLike) -> Surrogate:
     file for a file that is missing or not an ``.npz``, and the field for a missing
     field or another format version."""
     try:
-        with np.load(path) as data:
-            stored = {name: data[name] for name in data.files}
-    except (OSError, ValueError, zipfile.BadZipFile) as e:
-        raise SurrogateError(f"{path}: not a surrogate file ({e})") from e
+        stored = files.load_npz(path)
+    except files.UnreadableFileError as e:
+        raise SurrogateError(f"{e}; not a surrogate file") from None
     for name in ("format", "num_rays") + _ARRAYS:
         if name not in stored:
             raise SurrogateError(f"{path}: missing field {name!r}")

@@ -3,6 +3,7 @@ figures use (matplotlib, Agg backend; import this module only to draw)."""
 
 from __future__ import annotations
 
+import io
 import pathlib
 
 import matplotlib
@@ -12,6 +13,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.patches import Polygon  # noqa: E402
 
+from jaxav import files  # noqa: E402
 from jaxav.geometry import box_corners_bev  # noqa: E402
 from jaxav.sim.lidar import Scan  # noqa: E402
 from jaxav.sim.scenario import Scenario  # noqa: E402
@@ -73,9 +75,8 @@ def plot_points_world(ax, points_lidar, valid, instance, ego_state, mount_height
 
 
 def save_figure(fig, path: str | pathlib.Path) -> pathlib.Path:
-    """Writes ``fig`` as PNG (creating the folder) and closes it."""
-    path = pathlib.Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=150, bbox_inches="tight")
+    """Writes ``fig`` as PNG (creating the folder, atomically: ``jaxav.files``) and closes it."""
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=150, bbox_inches="tight")
     plt.close(fig)
-    return path
+    return files.atomic_write(path, buffer.getvalue())

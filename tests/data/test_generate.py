@@ -9,7 +9,9 @@ import jax
 import numpy as np
 import pytest
 
+from jaxav import files
 from jaxav.data import generate, kitti
+from jaxav.data.__main__ import main as data_main
 from jaxav.sim import lidar
 from jaxav.sim import scenario as scenario_lib
 
@@ -126,6 +128,38 @@ def test_resume(dataset, config, tmp_path):
         generate.generate(out, NUM_FRAMES, seed=8, config=config, progress=False)
 
 
+class _Killed(BaseException):
+    """A kill -9: nothing after it runs, no ``except`` or ``finally`` of the writer."""
+
+
+WRITES = 1 + 3 * NUM_FRAMES + 2  # the manifest, three files a frame, the two split lists
+
+
+@pytest.mark.parametrize("killed_at", sorted(np.random.default_rng(0).choice(WRITES, 3, replace=False).tolist()))
+def test_a_run_killed_in_any_write_resumes_to_the_uninterrupted_dataset(dataset, config, tmp_path, monkeypatch,
+                                                                        killed_at):
+    """Killed half-way through its ``killed_at``-th file (half of the temporary file on
+    the disk), then run again: every file equals the uninterrupted run's, bit for bit."""
+    out, writes, write = tmp_path / "killed", [], files.atomic_write
+
+    def write_or_die(path, data):
+        writes.append(path)
+        if len(writes) > killed_at:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.with_name(f".{path.name}.{os.getpid()}.tmp").write_bytes(data[: len(data) // 2])
+            raise _Killed
+        return write(path, data)
+
+    monkeypatch.setattr(files, "atomic_write", write_or_die)
+    with pytest.raises(_Killed):
+        generate.generate(out, NUM_FRAMES, seed=7, config=config, progress=False)
+    monkeypatch.undo()
+    generate.generate(out, NUM_FRAMES, seed=7, config=config, progress=False)
+    assert len(writes) == killed_at + 1 and WRITES == len(list(dataset.rglob("*.*")))
+    assert {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()} == {
+        p.relative_to(dataset): p.read_bytes() for p in dataset.rglob("*") if p.is_file()}
+
+
 def test_deterministic_by_seed_and_independent_of_count(dataset, config, tmp_path):
     """The frames of a fresh 2-frame run, frame 0 rewritten after frame 1, equal the
     first two of the 3-frame run; another seed gives other frames."""
@@ -137,12 +171,18 @@ def test_deterministic_by_seed_and_independent_of_count(dataset, config, tmp_pat
     for i in range(2):
         assert [p.read_bytes() for p in _files(out, i)] == [p.read_bytes() for p in _files(dataset, i)]
     other = tmp_path / "other"
-    generate.main(["--out", str(other), "--num-frames", "1", "--seed", "8", *sum((["--set", s] for s in SMALL), [])])
+    data_main(["--out", str(other), "--num-frames", "1", "--seed", "8", *sum((["--set", s] for s in SMALL), [])])
     assert kitti.list_frames(other / "training") == ["000000"]
     velodyne = "training/velodyne/000000.bin"
     assert (other / velodyne).read_bytes() != (dataset / velodyne).read_bytes()
 
 
-def test_cli_errors(tmp_path):
+def test_cli_errors(tmp_path, capsys):
     with pytest.raises(SystemExit, match="no field 'beams'"):
-        generate.main(["--out", str(tmp_path), "--num-frames", "1", "--set", "lidar.beams=3"])
+        data_main(["--out", str(tmp_path), "--num-frames", "1", "--set", "lidar.beams=3"])
+    with pytest.raises(SystemExit):
+        data_main(["--out", str(tmp_path), "--num-frames", "-3"])
+    assert "--num-frames -3: must be at least 1" in capsys.readouterr().err
+    (tmp_path / "file").write_text("")
+    with pytest.raises(SystemExit, match=r"python -m jaxav.data: error: --out .*file: is a file, not a directory"):
+        data_main(["--out", str(tmp_path / "file"), "--num-frames", "1", *sum((["--set", s] for s in SMALL), [])])

@@ -7,6 +7,7 @@ import dataclasses
 import numpy as np
 import pytest
 
+from jaxav import files
 from jaxav.data import kitti
 
 FRAMES = ["000000", "000001", "000002"]
@@ -233,7 +234,7 @@ def test_remove_temp_files(root, tmp_path):
     stray = tmp_path / "velodyne" / ".000001.bin.1234.tmp"
     stray.write_bytes(b"half")
     assert kitti.list_frames(tmp_path) == ["000000"]
-    assert kitti.remove_temp_files(tmp_path) == [stray]
+    assert files.remove_temp_files(tmp_path) == [stray]
     assert not stray.exists() and kitti.list_frames(tmp_path) == ["000000"]
 
 

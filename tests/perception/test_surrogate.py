@@ -213,5 +213,5 @@ def test_save_load_round_trip_and_clear_errors(fitted, tmp_path):
     with pytest.raises(S.SurrogateError, match=r"bad\.npz: missing field 'fp_rate'"):
         S.load(tmp_path / "bad.npz")
     (tmp_path / "text.npz").write_text("not a zip")
-    with pytest.raises(S.SurrogateError, match=r"text\.npz: not a surrogate file"):
+    with pytest.raises(S.SurrogateError, match=r"text\.npz: unreadable \(.*\); not a surrogate file"):
         S.load(tmp_path / "text.npz")

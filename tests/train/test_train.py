@@ -189,7 +189,7 @@ def test_a_non_finite_loss_stops_the_run_naming_the_step_and_frames_and_keeps_th
     mngr.close()
 
 
-def test_bad_configurations_give_clear_errors(capsys):
+def test_bad_configurations_give_clear_errors(capsys, tmp_path):
     with pytest.raises(ConfigError, match=r"TrainConfig has no field 'batchsize'"):
         train_config.load(TINY, ["batchsize=4"])
     with pytest.raises(ConfigError, match=r"override batch_size: expected int, got 'four'"):
@@ -204,5 +204,15 @@ def test_bad_configurations_give_clear_errors(capsys):
         main(["--config", str(TINY), "--workdir", "unused", "--set", "data.sim.lidar.chanels=16"])
     assert exit_info.value.code == 2
     assert "LidarConfig has no field 'chanels'" in capsys.readouterr().err
+    # A workdir that is a file, a data root that does not exist: one line, before any work, and no workdir left.
+    (tmp_path / "file").write_text("")
+    with pytest.raises(SystemExit) as exit_info:
+        main(["--config", str(TINY), "--workdir", str(tmp_path / "file")])
+    assert exit_info.value.code == 1 and "--workdir" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exit_info:
+        main(["--config", str(TINY), "--workdir", str(tmp_path / "run"), "--set", "data.source=kitti",
+              f"data.root={tmp_path / 'nowhere'}"])
+    assert exit_info.value.code == 1 and "nowhere/velodyne: no such directory" in capsys.readouterr().err
+    assert not (tmp_path / "run").exists()
     detector = train_config.load(ROOT / "configs" / "detector" / "tiny.py")  # a bare DetectorConfig is wrapped
     assert detector.data.num_points == detector.model.num_points == 256
