@@ -11,7 +11,7 @@ Saves are asynchronous and atomic: orbax copies the arrays to the host, returns,
 writes ``DIR/<step>.orbax-checkpoint-tmp`` in the background, renaming it to
 ``DIR/<step>`` once every item is complete. A process killed mid-save leaves only the
 temporary directory, which ``latest_step`` never reports and the next ``manager``
-removes; call ``mngr.wait_until_finished()`` (or ``mngr.close()``) before exiting.
+removes; call ``finish(mngr)`` before exiting.
 
 The shipped model (``save_model``, ``load_model``) is a directory that rebuilds the
 model without knowing its configuration in advance::
@@ -72,6 +72,16 @@ _READ_ERRORS = (Exception,)
 def _unreadable(where: str | os.PathLike, error: BaseException) -> CorruptCheckpointError:
     first = str(error).strip().splitlines()[0] if str(error).strip() else ""
     return CorruptCheckpointError(f"{where}: unreadable ({type(error).__name__}: {first[:200]})")
+
+
+# What a failed write raises from orbax and tensorstore (a full disk is a ValueError RESOURCE_EXHAUSTED).
+_WRITE_ERRORS = (OSError, ValueError, RuntimeError)
+
+
+def _unwritable(where: str | os.PathLike, error: BaseException, kept: str) -> CheckpointError:
+    first = str(error).strip().splitlines()[0] if str(error).strip() else ""
+    first = first if len(first) <= 200 else "..." + first[-200:]  # the reason (e.g. a full disk) comes last
+    return CheckpointError(f"{where}: could not be written ({type(error).__name__}: {first}); {kept}")
 
 
 # ----------------------------------------------------------------------------- configurations
@@ -207,9 +217,24 @@ def latest_step(mngr: ocp.CheckpointManager) -> int | None:
 
 def save(mngr: ocp.CheckpointManager, step: int, state: Any, metadata: dict[str, Any], force: bool = False) -> bool:
     """Starts saving ``state`` (a pytree of arrays) and the JSON ``metadata`` as ``step``
-    when the manager's interval says so or ``force``; returns whether it saves."""
+    when the manager's interval says so or ``force``; returns whether it saves. A save
+    that fails (this one, or the asynchronous one before it) is a ``CheckpointError``;
+    the steps saved before it stay as they were."""
     args = ocp.args.Composite(**{STATE_ITEM: ocp.args.StandardSave(state), META_ITEM: ocp.args.JsonSave(metadata)})
-    return mngr.save(step, args=args, force=force)
+    try:
+        return mngr.save(step, args=args, force=force)
+    except _WRITE_ERRORS as e:
+        raise _unwritable(pathlib.Path(mngr.directory) / str(step), e, "the checkpoints before it are intact") from e
+
+
+def finish(mngr: ocp.CheckpointManager) -> None:
+    """Waits for the asynchronous save in flight and closes ``mngr``; a ``CheckpointError``
+    when that save failed (the steps before it stay as they were)."""
+    try:
+        mngr.wait_until_finished()
+        mngr.close()
+    except _WRITE_ERRORS as e:
+        raise _unwritable(mngr.directory, e, "the checkpoints before the failed one are intact") from e
 
 
 def restore(
@@ -286,9 +311,6 @@ def save_model(
         raise CheckpointError(f"{path}: already exists (pass overwrite=True to replace it)")
     tmp = path.with_name(path.name + ".tmp")
     shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir(parents=True)
-    with ocp.StandardCheckpointer() as checkpointer:
-        checkpointer.save(tmp / PARAMS_DIR, nnx.state(model))
     record = {
         "format": MODEL_FORMAT,
         "model": _class_path(model),
@@ -296,7 +318,14 @@ def save_model(
         "config": config_to_dict(config),
         "info": info or {},
     }
-    (tmp / MODEL_JSON).write_text(json.dumps(record, indent=2) + "\n")
+    try:
+        tmp.mkdir(parents=True)
+        with ocp.StandardCheckpointer() as checkpointer:
+            checkpointer.save(tmp / PARAMS_DIR, nnx.state(model))
+        (tmp / MODEL_JSON).write_text(json.dumps(record, indent=2) + "\n")
+    except _WRITE_ERRORS as e:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise _unwritable(path, e, "an earlier model there is unchanged") from e
     if path.exists():
         shutil.rmtree(path)
     tmp.rename(path)

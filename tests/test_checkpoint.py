@@ -9,6 +9,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
+import orbax.checkpoint as ocp
 import pytest
 from flax import nnx
 
@@ -76,6 +77,32 @@ def test_manager_saves_periodically_keeps_the_last_and_restores(tmp_path):
     mngr.close()
 
 
+FULL_DISK = ValueError('RESOURCE_EXHAUSTED: Error writing local file "x": Failed to write 93394 bytes to file 5: '
+                       "No space left on device [os_error_code='28']")  # what tensorstore raised on a full tmpfs
+
+
+def _full_disk(*args, **kwargs):
+    raise FULL_DISK
+
+
+def test_a_failed_save_is_a_checkpoint_error_and_the_steps_before_it_restore(tmp_path, monkeypatch):
+    mngr = checkpoint.manager(tmp_path / "ckpt", save_every=2)
+    checkpoint.save(mngr, 2, _state(seed=2), {"step": 2})
+    mngr.wait_until_finished()
+    monkeypatch.setattr(ocp.CheckpointManager, "save", _full_disk)
+    with pytest.raises(checkpoint.CheckpointError, match=r"ckpt/4: could not be written \(ValueError: .*No space left "
+                                                         r"on device.*\); the checkpoints before it are intact"):
+        checkpoint.save(mngr, 4, _state(seed=4), {"step": 4})
+    monkeypatch.setattr(ocp.CheckpointManager, "wait_until_finished", _full_disk)
+    with pytest.raises(checkpoint.CheckpointError, match=r"ckpt: could not be written .*No space left on device"):
+        checkpoint.finish(mngr)
+    monkeypatch.undo()
+    mngr = checkpoint.manager(tmp_path / "ckpt", save_every=2)
+    state, meta = checkpoint.restore(mngr, 2, jax.eval_shape(lambda: _state()))
+    assert meta == {"step": 2} and _equal(state, _state(seed=2)) and mngr.all_steps() == [2]
+    checkpoint.finish(mngr)
+
+
 def test_an_unfinished_save_is_ignored_and_cleaned_up(tmp_path):
     """Orbax writes ``<step>.orbax-checkpoint-tmp`` and renames it when complete; what a
     killed save leaves behind is never a step, and the next manager removes it (before
@@ -131,7 +158,7 @@ def test_save_model_load_model_gives_identical_predictions(tmp_path):
     assert _equal(a, b)
 
 
-def test_load_model_errors_name_the_path_and_the_problem(tmp_path):
+def test_load_model_errors_name_the_path_and_the_problem(tmp_path, monkeypatch):
     with pytest.raises(checkpoint.CheckpointError, match=f"{tmp_path / 'nowhere'}: no such model directory"):
         checkpoint.load_model(tmp_path / "nowhere")
     (tmp_path / "empty").mkdir()
@@ -148,6 +175,14 @@ def test_load_model_errors_name_the_path_and_the_problem(tmp_path):
         checkpoint.load_model(tmp_path / "m")
     assert f"{tmp_path / 'm' / 'params'}: the checkpoint does not match the configuration" in str(info.value)
     assert "rcnn.lambda_roi.kernel.value has shape" in str(info.value)
+    # A full disk while a new model is written over it: an error, and the old model as it was.
+    before = sorted((p.relative_to(tmp_path), p.read_bytes()) for p in (tmp_path / "m").rglob("*") if p.is_file())
+    monkeypatch.setattr(ocp.StandardCheckpointer, "save", _full_disk)
+    with pytest.raises(checkpoint.CheckpointError, match=r"m: could not be written .*; an earlier model there is"):
+        checkpoint.save_model(tmp_path / "m", _random_model(cfg, 1), cfg, overwrite=True)
+    monkeypatch.undo()
+    assert sorted((p.relative_to(tmp_path), p.read_bytes()) for p in (tmp_path / "m").rglob("*") if p.is_file()) == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["empty", "m"]
     record["model"] = "os.system"
     record_path.write_text(json.dumps(record))
     with pytest.raises(checkpoint.CheckpointError, match="class 'os.system' is not in the jaxav package"):

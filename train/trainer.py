@@ -287,5 +287,4 @@ def train_and_evaluate(cfg: TrainConfig, workdir: str | pathlib.Path) -> dict[st
         checkpoint.save_model(workdir / MODEL_DIR, model, cfg.model, info, overwrite=True)
         return results
     finally:
-        mngr.wait_until_finished()
-        mngr.close()
+        checkpoint.finish(mngr)

@@ -9,6 +9,7 @@ import pkgutil
 import sys
 
 import eval.bench as bench_pkg
+from jaxav import files
 from eval.bench.common import machine_info
 
 
@@ -31,8 +32,10 @@ def main(argv: list[str] | None = None) -> int:
     text = json.dumps(result, indent=2)
     print(text)
     if args.out:
-        with open(args.out, "w") as f:
-            f.write(text + "\n")
+        try:
+            files.atomic_write(args.out, (text + "\n").encode())
+        except files.OutputError as e:
+            sys.exit(f"python -m eval.bench: error: {e}")
     return 0
 
 
