@@ -8,6 +8,11 @@ shared by the xdist workers and the subprocesses that tests start (through
 ``JAX_COMPILATION_CACHE_DIR`` in their environment), kept in the run's own temporary
 folder, removed at its end, so a run never reads another run's entries (a cache the
 caller names in ``JAX_COMPILATION_CACHE_DIR`` is used as it is).
+
+The suite's time is mostly compilation, so its programs are compiled at XLA's lowest
+backend optimisation level (``XLA_FLAGS=--xla_backend_optimization_level=0``, unless the
+caller's ``XLA_FLAGS`` set a level): about a third less compile time for programs that
+run a few times slower. Subprocesses inherit it. The library itself sets no flag.
 """
 
 import os
@@ -22,10 +27,13 @@ import pytest
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 KITTI_ROOT = ROOT.parent / "shared" / "data" / "kitti" / "training"
 MIN_CACHED_COMPILE_S = 0.5  # smaller programs compile faster than they load
+TEST_XLA_FLAGS = "--xla_backend_optimization_level=0"
 
 
 def pytest_configure(config):
     config.addinivalue_line("markers", "slow: a check that takes tens of seconds (deselect with -m 'not slow')")
+    if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):  # before JAX starts its backend
+        os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {TEST_XLA_FLAGS}".strip()
     if "JAX_COMPILATION_CACHE_DIR" not in os.environ:  # the controller (or a plain run): the workers inherit it
         config.jaxav_cache = tempfile.mkdtemp(prefix="jaxav-tests-jax-cache-")
         os.environ["JAX_COMPILATION_CACHE_DIR"] = config.jaxav_cache
