@@ -9,6 +9,7 @@ import dataclasses
 import pathlib
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -32,7 +33,12 @@ def test_executed_collision_rate_stays_within_the_bound():
                               perception=PerceptionConfig(mode="surrogate"))
     perceive = make_perceive(cfg.perception, surrogate=S.load(ROOT / "checkpoints/cpu" / S.FILE_NAME))
     scenes = jax.vmap(lambda k: sample(k, dense))(jax.random.split(jax.random.key(11), EPISODES))
-    ep = cl.make_rollout(cfg, perceive)(jax.random.split(jax.random.key(12), EPISODES), scenes)
+    keys = jax.random.split(jax.random.key(12), EPISODES)
+    risk_bound = jnp.full(EPISODES, cl.risk_bound_of(planner.p_safe))
+    # 24 episodes of 80 steps run longer than they compile: XLA's full optimisation, not the suite's lowest (conftest).
+    run = cl.make_rollout(cfg, perceive).local.lower(keys, scenes, risk_bound).compile(
+        {"xla_backend_optimization_level": 2})
+    ep = run(keys, scenes, risk_bound)
     savable = np.asarray(ep.savable)
     collided = int(np.sum(np.asarray(ep.collided) & savable))
     low, _ = M.wilson_interval(collided, int(savable.sum()))
