@@ -9,8 +9,8 @@ import pkgutil
 import sys
 
 import eval.bench as bench_pkg
-from jaxav import files
 from eval.bench.common import machine_info
+from jaxav import files
 
 
 def _benchmarks() -> list[str]:
