@@ -78,6 +78,8 @@ class PlannerConfig:
     stop_gain: float = 1.0  # rad steer per rad heading error towards the nearest lane centre
     stop_preview: float = 0.7  # s of look-ahead of that heading (at least 5 m)
     follower_decel: float = 4.0  # m/s^2 a vehicle behind in the ego's lane is assumed to brake with for a stop
+    leader_decel: float | None = None  # m/s^2 a vehicle ahead in the ego's lane may brake with from a node's time
+    # on, in that node's stop check (None: it keeps its velocity, the paper's prediction)
     # Cost and heuristic (Eq. 24-26).
     k_cc: float = 1000.0  # weight of risk against time in the node cost
     expect_speed: float = 9.0  # m/s, for the time-to-go estimate
@@ -101,4 +103,5 @@ class PlannerConfig:
             (self.stop_decel > 0.0, "stop_decel", "must be positive"),
             (self.stop_points > 0, "stop_points", "must be positive"),
             (self.follower_decel > 0.0, "follower_decel", "must be positive"),
+            (self.leader_decel is None or self.leader_decel > 0.0, "leader_decel", "must be positive or None"),
         ])

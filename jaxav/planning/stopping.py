@@ -22,7 +22,11 @@ heading. It is used twice, with one control law:
 What the check assumes of the others (the responsibility rule of a car ahead): a
 vehicle behind the ego in its lane at the node (centre behind the ego's, lateral
 overlap) brakes with ``follower_decel`` from the node's time on, as a following driver
-must when the car ahead stops; every other vehicle keeps its velocity. Without that
+must when the car ahead stops; with ``leader_decel`` a vehicle ahead in the ego's lane
+brakes with it from the node's time on (the gap a follower must keep, as in RSS's
+safe longitudinal distance without the response time: the check of every node of a
+path covers a leader that starts braking at any of them); every other vehicle keeps
+its velocity. Without that
 assumption no stop is ever safe in traffic (a follower at constant velocity runs into
 any car that stops), which is why the planner's ordinary node check, which does
 predict followers at constant velocity, is not applied to the stop.
@@ -102,6 +106,12 @@ def followers(pose: jax.Array, time: jax.Array, ego_half: jax.Array, obstacles: 
     return (c * dx + s * dy < 0.0) & (jnp.abs(-s * dx + c * dy) < ego_half[1] + obstacles.half_extent[:, 1])
 
 
+def leaders(pose: jax.Array, time: jax.Array, ego_half: jax.Array, obstacles: ObstacleBelief) -> jax.Array:
+    """``[K]`` bool: obstacles ahead of the ego at ``pose [3]`` in its lane at ``time``
+    s: the followers of the ego turned around."""
+    return followers(pose.at[2].add(jnp.pi), time, ego_half, obstacles)
+
+
 def braking_time(elapsed: jax.Array, speed: jax.Array, decel: float) -> jax.Array:
     """The time at constant ``speed`` that covers what a vehicle braking from ``speed``
     with ``decel`` covers in ``elapsed`` s (it stays at rest once stopped), so that
@@ -116,17 +126,23 @@ def stop_checks(
 ) -> tuple[jax.Array, jax.Array]:
     """The stopping manoeuvre from a node (module docstring): ``risk [stop_points + 1]``
     (Eq. 22 at each checked pose, the node's covariance ``cov [3, 3]``, obstacles at
-    ``time`` s plus the pose's time, followers braking) and ``ok []`` (every pose on the
-    road and free of the nominal boxes)."""
+    ``time`` s plus the pose's time, followers braking, and leaders with
+    ``leader_decel``) and ``ok []`` (every pose on the road and free of the nominal
+    boxes)."""
     obs = problem.obstacles
     poses, elapsed = stop_poses(state, problem.road, cfg)
     behind = followers(state[:3], time, ego_half, obs)
     speed = jnp.sqrt(jnp.sum(obs.velocity**2, -1))
 
     def one(pose, dt):
-        # Followers brake; the others move on until the ego is at rest (the rest pose is
-        # checked against them once, at the end of the stop).
-        t = time + jnp.where(behind, braking_time(dt, speed, cfg.follower_decel), jnp.minimum(dt, elapsed[-2]))
+        # Followers brake (and leaders with leader_decel); the others move on until the
+        # ego is at rest (the rest pose is checked against them once, at the end of the stop).
+        braking_behind = braking_time(dt, speed, cfg.follower_decel)
+        moved = jnp.minimum(dt, elapsed[-2])
+        if cfg.leader_decel is not None:
+            ahead = leaders(state[:3], time, ego_half, obs)
+            moved = jnp.where(ahead, braking_time(dt, speed, cfg.leader_decel), moved)
+        t = time + jnp.where(behind, braking_behind, moved)
         r, collision = risk_lib.checks_with_prediction(pose, cov, t, ego_half, obs, obstacle_cov, keep, cfg)
         return r, ~collision & problem.road.contains(pose, ego_half)
 

@@ -64,3 +64,20 @@ def test_a_follower_braking_like_the_ego_stops_behind_it_and_a_softer_one_hits()
     assert not bool(_checks(problem, state, dataclasses.replace(CFG, follower_decel=2.0))[1])
     assert bool(stopping.followers(jnp.asarray(state[:3]), 0.0, problem.ego_half_extent, problem.obstacles)[0])
     np.testing.assert_allclose(stopping.braking_time(jnp.array(10.0), jnp.array(12.0), 4.0), 1.5)  # 18 m at 12 m/s
+
+
+def test_a_leader_braking_harder_than_the_ego_needs_the_gap_the_braking_distances_say():
+    """Ego and a car ahead at 12 m/s. With ``leader_decel`` 6 m/s^2 against the ego's
+    4 the leader stops in 12 m and the ego in 18 m, so the gap must exceed 6 m: a car
+    3 m ahead of the ego's front fails the check (it passes when the leader keeps its
+    velocity, the default, or brakes like the ego), a car 9 m ahead passes."""
+    state = (0.0, 1.5 * LANE, 0.0, 12.0)
+    half_lengths = 2.25 + 2.0  # the ego's and the car's (conftest)
+    near, far = make_problem([(half_lengths + 3.0, 1, 12.0)]), make_problem([(half_lengths + 9.0, 1, 12.0)])
+    hard = dataclasses.replace(CFG, leader_decel=6.0)
+    assert bool(_checks(near, state)[1]) and bool(_checks(near, state, dataclasses.replace(CFG, leader_decel=4.0))[1])
+    assert not bool(_checks(near, state, hard)[1])
+    assert bool(_checks(far, state, hard)[1])
+    pose = jnp.asarray(state[:3])
+    assert bool(stopping.leaders(pose, 0.0, near.ego_half_extent, near.obstacles)[0])
+    assert not bool(stopping.followers(pose, 0.0, near.ego_half_extent, near.obstacles)[0])
