@@ -26,10 +26,10 @@ must when the car ahead stops; with ``leader_decel`` a vehicle ahead in the ego'
 brakes with it from the node's time on (the gap a follower must keep, as in RSS's
 safe longitudinal distance without the response time: the check of every node of a
 path covers a leader that starts braking at any of them); every other vehicle keeps
-its velocity. Without that
-assumption no stop is ever safe in traffic (a follower at constant velocity runs into
-any car that stops), which is why the planner's ordinary node check, which does
-predict followers at constant velocity, is not applied to the stop.
+its velocity. Without the followers' braking no stop is ever safe in traffic (a
+follower at constant velocity runs into any car that stops), which is why the
+planner's ordinary node check, which does predict followers at constant velocity, is
+not applied to the stop.
 
 Resolution: the stop is checked at ``stop_points`` poses and its rest pose, not
 continuously. A braking follower's gap to the stopping ego only shrinks, so the rest
