@@ -132,6 +132,7 @@ def stop_checks(
     obs = problem.obstacles
     poses, elapsed = stop_poses(state, problem.road, cfg)
     behind = followers(state[:3], time, ego_half, obs)
+    ahead = None if cfg.leader_decel is None else leaders(state[:3], time, ego_half, obs)
     speed = jnp.sqrt(jnp.sum(obs.velocity**2, -1))
 
     def one(pose, dt):
@@ -139,8 +140,7 @@ def stop_checks(
         # ego is at rest (the rest pose is checked against them once, at the end of the stop).
         braking_behind = braking_time(dt, speed, cfg.follower_decel)
         moved = jnp.minimum(dt, elapsed[-2])
-        if cfg.leader_decel is not None:
-            ahead = leaders(state[:3], time, ego_half, obs)
+        if ahead is not None:
             moved = jnp.where(ahead, braking_time(dt, speed, cfg.leader_decel), moved)
         t = time + jnp.where(behind, braking_behind, moved)
         r, collision = risk_lib.checks_with_prediction(pose, cov, t, ego_half, obs, obstacle_cov, keep, cfg)
