@@ -29,6 +29,23 @@ def test_atomic_write_replaces_the_file_and_leaves_no_temporary_file(tmp_path):
     np.testing.assert_array_equal(np.load(tmp_path / "a.npz")["x"], np.arange(3))
 
 
+class _FullFile:
+    """A file whose writes fail as on a full disk."""
+
+    def __init__(self, path, mode):
+        self.file = open(path, mode)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.file.close()
+
+    def write(self, data):
+        self.file.write(data[: len(data) // 2])
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+
 @pytest.mark.parametrize("failing", ["write", "fsync", "replace"])
 def test_a_failed_write_is_an_output_error_and_leaves_the_old_file(tmp_path, monkeypatch, failing):
     """A full disk at each step of the write: the old content stays, nothing else is left."""
@@ -45,23 +62,6 @@ def test_a_failed_write_is_an_output_error_and_leaves_the_old_file(tmp_path, mon
         files.atomic_write(path, b"new")
     monkeypatch.undo()
     assert path.read_bytes() == b"old" and os.listdir(tmp_path) == ["f.txt"]
-
-
-class _FullFile:
-    """A file whose writes fail as on a full disk."""
-
-    def __init__(self, path, mode):
-        self.file = open(path, mode)
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.file.close()
-
-    def write(self, data):
-        self.file.write(data[: len(data) // 2])
-        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
 
 
 def test_a_writer_stopped_before_the_rename_leaves_the_old_file_and_a_stray_temporary_file_is_removed(
