@@ -11,8 +11,9 @@ caller names in ``JAX_COMPILATION_CACHE_DIR`` is used as it is).
 
 The suite's time is mostly compilation, so its programs are compiled at XLA's lowest
 backend optimisation level (``XLA_FLAGS=--xla_backend_optimization_level=0``, unless the
-caller's ``XLA_FLAGS`` set a level): about a third less compile time for programs that
-run a few times slower. Subprocesses inherit it. The library itself sets no flag.
+caller's ``XLA_FLAGS`` set a level): programs compile faster and run slower (the suite's
+time before and after: README, Measured figures). Subprocesses inherit it. The library
+itself sets no flag.
 """
 
 import os
