@@ -22,11 +22,14 @@ class TrainConfig:
     """A training run (hashable; frozen). The phases run in order: stage 1 (the RPN),
     stage 2 with the regular loss, stage 2 with the aleatoric loss (Eq. 11); each
     lasts ``ceil(epochs * train frames / batch_size)`` steps and has its own one-cycle
-    schedule (``train.schedule``)."""
+    schedule (``train.schedule``). With ``stage1_from`` the backbone and proposal heads
+    start from a trained model's (same ``backbone``, ``rpn`` and ``point_features``),
+    and ``rpn_epochs = 0`` trains stage 2 alone on them."""
 
     model: DetectorConfig = DetectorConfig()
     data: DataConfig = DataConfig()
     seed: int = 0  # model init, the per-step keys (RoI sampling, dropout) and the data stream
+    stage1_from: str = ""  # a model directory (save_model) whose stage 1 initialises the run ("": none)
     batch_size: int = 4  # frames per step, split over the devices
     rpn_epochs: float = 4.0  # phase 1: stage 1, focal + box regression
     rcnn_epochs: float = 2.5  # phase 2: stage 2, classification + refinement, stage 1 frozen

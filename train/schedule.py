@@ -22,6 +22,7 @@ import optax
 from flax import nnx
 
 from jaxav.data import dataset
+from jaxav.perception.rcnn import HEAD_LAYERS
 from train.config import TrainConfig
 
 
@@ -41,11 +42,15 @@ class Phase:
         return self.end - self.start
 
 
+# Logged in the stage-2 phases: the sampled RoIs, and the fraction of each head layer's
+# units that fire on the batch (rcnn.HEAD_LAYERS; a layer near 0 has died).
+STAGE2_DIAGNOSTICS = ("num_fg_rois", "roi_iou", *(f"active_{name}" for name in HEAD_LAYERS))
+
 # (name, module, loss terms, diagnostics, TrainConfig field with the epochs)
 PHASES = (
     ("rpn", "rpn", ("rpn_cls", "rpn_reg"), ("num_fg_points",), "rpn_epochs"),
-    ("rcnn", "rcnn", ("rcnn_cls", "rcnn_reg"), ("num_fg_rois", "roi_iou"), "rcnn_epochs"),
-    ("aleatoric", "rcnn", ("rcnn_cls", "rcnn_reg", "aleatoric"), ("num_fg_rois", "roi_iou"), "aleatoric_epochs"),
+    ("rcnn", "rcnn", ("rcnn_cls", "rcnn_reg"), STAGE2_DIAGNOSTICS, "rcnn_epochs"),
+    ("aleatoric", "rcnn", ("rcnn_cls", "rcnn_reg", "aleatoric"), STAGE2_DIAGNOSTICS, "aleatoric_epochs"),
 )
 
 

@@ -25,6 +25,7 @@ import optax
 from flax import nnx, struct
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+from jaxav import checkpoint
 from jaxav.data.dataset import Batch
 from jaxav.perception.losses import detector_loss
 from jaxav.perception.model import DetectorConfig, PointRCNN, init_model
@@ -33,6 +34,7 @@ from train.config import TrainConfig
 from train.schedule import Phase
 
 INIT_STREAM, STEP_STREAM = 0, 1
+STAGE1_FIELDS = ("point_features", "backbone", "rpn")  # the DetectorConfig fields stage 1 is built from
 DATA_AXIS = "data"
 
 
@@ -59,9 +61,26 @@ def abstract_model(cfg: DetectorConfig) -> tuple[nnx.GraphDef, nnx.State]:
     return nnx.split(nnx.eval_shape(lambda: PointRCNN(cfg, rngs=nnx.Rngs(0))))
 
 
-def init_params(cfg: DetectorConfig, seed: int) -> nnx.State:
-    """The state of the initial ``PointRCNN`` (``model.init_model``)."""
-    return nnx.state(init_model(cfg, init_key(seed)))
+def check_stage1_from(cfg: DetectorConfig, path: str) -> None:
+    """Raises ``CheckpointError`` unless ``path`` is a model directory whose stage-1
+    configuration (``STAGE1_FIELDS``) equals ``cfg``'s, naming the first field that differs."""
+    stored = checkpoint.load_config_of_model(path)
+    for field in STAGE1_FIELDS:
+        if getattr(stored, field, None) != getattr(cfg, field):
+            raise checkpoint.CheckpointError(
+                f"stage1_from={path}: its detector's {field} differs from the run's "
+                f"({getattr(stored, field, None)} != {getattr(cfg, field)})"
+            )
+
+
+def init_params(cfg: DetectorConfig, seed: int, stage1_from: str = "") -> nnx.State:
+    """The state of the initial ``PointRCNN`` (``model.init_model``); with ``stage1_from``
+    (a model directory, ``check_stage1_from``) its stage 1 replaced by that model's."""
+    model = init_model(cfg, init_key(seed))
+    if stage1_from:
+        check_stage1_from(cfg, stage1_from)
+        model.rpn = checkpoint.load_model(stage1_from).rpn
+    return nnx.state(model)
 
 
 def init_opt_state(cfg: TrainConfig, phase: Phase, params: nnx.State) -> optax.OptState:

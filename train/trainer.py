@@ -173,7 +173,7 @@ def _start(run: Run, mngr: ocp.CheckpointManager) -> tuple[step_lib.TrainState, 
 
     restored = checkpoint.restore_newest(mngr, target_of, run.parallel.replicated)  # skips unreadable steps
     if restored is None:
-        params = step_lib.init_params(cfg.model, cfg.seed)
+        params = step_lib.init_params(cfg.model, cfg.seed, cfg.stage1_from)
         state = step_lib.TrainState(params=params, opt_state=step_lib.init_opt_state(cfg, run.plan[0], params))
         return run.parallel.put_replicated(state), 0, 0.0
     state, meta, start = restored
@@ -259,6 +259,8 @@ def train_and_evaluate(cfg: TrainConfig, workdir: str | pathlib.Path) -> dict[st
     metrics."""
     train_source = dataset.make_source(cfg.data, "train")  # bad data is an error before the workdir exists
     val_split = dataset.make_source(cfg.data, "val")
+    if cfg.stage1_from:
+        step_lib.check_stage1_from(cfg.model, cfg.stage1_from)
     workdir = files.output_dir(workdir, "--workdir")
     graphdef, abstract_params = step_lib.abstract_model(cfg.model)
     run = Run(

@@ -37,7 +37,11 @@ def get_config() -> DetectorConfig:
             sa_num_neighbors=(16, 16),
             sa_mlps=((64, 64), (64, 128)),
             global_mlp=(128, 256),
+            head_norm=True,
+            head_negative_slope=0.1,
+            refine_from_roi_feature=True,
             dropout_fc=(512, 1024, 256),
+            dropout_rate=0.2,  # at the paper's 0.5 stage 2 barely refines (issue 12)
             cls_fc=(128,),
             reg_fc=(128,),
             aleatoric_fc=64,

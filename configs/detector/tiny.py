@@ -34,6 +34,9 @@ def get_config() -> DetectorConfig:
             sa_num_neighbors=(8,),
             sa_mlps=((32, 32),),
             global_mlp=(32, 64),
+            head_norm=True,
+            head_negative_slope=0.1,
+            refine_from_roi_feature=True,
             dropout_fc=(64, 128, 64),
             dropout_rate=0.1,  # the paper uses 0.5; these narrow layers overfit in 250 steps with 0.1
             cls_fc=(32,),

@@ -88,17 +88,17 @@ def detector_loss(
     )
     seg = jax.lax.stop_gradient(jax.nn.sigmoid(prop.cls_logit))
     pooled = rcnn_lib.pool(cfg.rcnn, xyz, seg, prop.features, valid, roi.rois)
-    cls_logit, code, log_var = model.rcnn.head(model.rcnn.encode(pooled), k_drop)
-    rcnn_cls = _masked_mean(binary_cross_entropy(cls_logit, roi.cls), roi.valid)
+    head = model.rcnn.head(model.rcnn.encode(pooled), k_drop)
+    rcnn_cls = _masked_mean(binary_cross_entropy(head.cls_logit, roi.cls), roi.valid)
     reg_mask = roi.reg_mask & pooled.nonempty
-    rcnn_reg = _masked_mean(jnp.sum(smooth_l1(code - roi.code), -1), reg_mask)
-    local = rcnn_lib.decode_roi_local(jax.lax.stop_gradient(code), roi.rois)
+    rcnn_reg = _masked_mean(jnp.sum(smooth_l1(head.code - roi.code), -1), reg_mask)
+    local = rcnn_lib.decode_roi_local(jax.lax.stop_gradient(head.code), roi.rois)
     error = local - roi.local_box  # in the RoI's frame
     # Centre errors along the refined box's own axes: the frame of the box-variance
     # convention (jaxav.perception.uncertainty), in which the epistemic part is expressed.
     error = error.at[..., :2].set(jnp.einsum("...ij,...j->...i", rotation_2d(-local[..., 6]), error[..., :2]))
     error = error.at[..., 6].set(rcnn_lib.fold_heading(error[..., 6]))
-    aleatoric = _masked_mean(jnp.sum(aleatoric_nll(error, log_var), -1), reg_mask)
+    aleatoric = _masked_mean(jnp.sum(aleatoric_nll(error, head.log_var), -1), reg_mask)
 
     terms = {
         "rpn_cls": rpn_cls,
@@ -114,5 +114,6 @@ def detector_loss(
         "num_fg_points": jnp.sum(fg) / xyz.shape[0],
         "num_fg_rois": jnp.sum(reg_mask) / xyz.shape[0],
         "roi_iou": _masked_mean(roi.iou, roi.valid),
+        **{f"active_{name}": head.active[i] for i, name in enumerate(rcnn_lib.HEAD_LAYERS)},
     }
     return total, metrics

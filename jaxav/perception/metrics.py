@@ -36,6 +36,7 @@ import math
 from collections.abc import Sequence
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 from flax import struct
 from scipy import stats
@@ -87,6 +88,7 @@ class FrameDetections:
     valid: jax.Array  # [D] bool
     epistemic: jax.Array | None = None  # [D, 7] epistemic variance (Eq. 3-4), optional
     aleatoric: jax.Array | None = None  # [D, 7] aleatoric variance, optional
+    roi: jax.Array | None = None  # [D, 7] the stage-1 proposal each detection refines, optional
 
 
 @struct.dataclass
@@ -117,6 +119,7 @@ class FrameMatches:
     total: np.ndarray  # [D, 7]
     epistemic: np.ndarray | None  # [D, 7]
     aleatoric: np.ndarray | None  # [D, 7]
+    roi: np.ndarray | None  # [D, 7] the proposal each detection refines
     entropy: np.ndarray  # [D]
     mutual_info: np.ndarray  # [D]
     matched: np.ndarray  # [S, D] int, ground truth matched under MATCH_SETTINGS[s], or NO_MATCH
@@ -172,6 +175,9 @@ def _iou_matrices(det_boxes: jax.Array, gt_boxes: jax.Array) -> dict[str, jax.Ar
     return {"3d": geometry.iou_3d_matrix(det_boxes, gt_boxes), "bev": geometry.bev_iou_matrix(det_boxes, gt_boxes)}
 
 
+_paired_iou_3d = jax.jit(jax.vmap(geometry.iou_3d))  # [N, 7], [N, 7] -> [N]: box i with box i
+
+
 def greedy_match(iou: np.ndarray, score: np.ndarray, threshold: float) -> np.ndarray:
     """KITTI's assignment (``compute_statistics``): ground truths in index order, each
     takes the highest-scoring detection not taken yet whose IoU ``[D, G]`` exceeds
@@ -211,6 +217,7 @@ def match_frame(detections: FrameDetections, ground_truth: FrameGroundTruth) -> 
         total=take(det.total),
         epistemic=take(det.epistemic),
         aleatoric=take(det.aleatoric),
+        roi=take(det.roi),
         entropy=take(det.entropy),
         mutual_info=take(det.mutual_info),
         matched=matched,
@@ -437,11 +444,46 @@ def uncertainty_metrics(
     return out
 
 
+def refinement_metrics(
+    matches: Sequence[FrameMatches], setting: tuple[str, float] = UNCERTAINTY_SETTING
+) -> dict[str, float]:
+    """What stage 2 adds to its proposals, on the true positives of ``setting`` (as
+    ``uncertainty_metrics``) of frames that carry proposals (``FrameMatches.roi``; no
+    keys when none does): ``refine/iou_3d/detection`` and ``refine/iou_3d/proposal``,
+    the mean rotated 3D IoU of the refined boxes and of their proposals with the same
+    ground truth, ``refine/iou_3d/gain`` their difference, ``refine/improved`` the
+    fraction of boxes whose IoU grew; ``refine/size_std_ratio/{l,w,h}``, the std of
+    the predicted size over the std of the true size (1: the sizes vary as much as the
+    cars do, 0: every box has the same size)."""
+    s = MATCH_SETTINGS.index(setting)
+    frames = [f for f in matches if f.roi is not None]
+    if not frames:
+        return {}
+    pred, roi, gt = [], [], []
+    for f in frames:
+        tp = true_positive_mask(f, setting)
+        pred.append(f.box[tp])
+        roi.append(f.roi[tp])
+        gt.append(f.gt_boxes[f.matched[s][tp]])
+    pred, roi, gt = (jnp.asarray(_concat(x, 7), jnp.float32) for x in (pred, roi, gt))
+    iou_det, iou_roi = np.asarray(_paired_iou_3d(pred, gt)), np.asarray(_paired_iou_3d(roi, gt))
+    out = {
+        "refine/iou_3d/detection": float(_mean(iou_det)),
+        "refine/iou_3d/proposal": float(_mean(iou_roi)),
+        "refine/iou_3d/gain": float(_mean(iou_det - iou_roi)),
+        "refine/improved": float(_mean((iou_det > iou_roi).astype(float))),
+    }
+    pred, gt = np.asarray(pred), np.asarray(gt)
+    for q, name in zip((3, 4, 5), ("l", "w", "h")):
+        out[f"refine/size_std_ratio/{name}"] = float(np.std(pred[:, q]) / np.std(gt[:, q])) if len(gt) > 1 else np.nan
+    return out
+
+
 def evaluate(matches: Sequence[FrameMatches], setting: tuple[str, float] = UNCERTAINTY_SETTING) -> dict[str, float]:
     """All metrics of the matched frames as one flat dict of floats (JSON-ready; NaN
-    where undefined): ``average_precision`` and ``uncertainty_metrics`` under
-    ``setting``."""
-    return {**average_precision(matches), **uncertainty_metrics(matches, setting)}
+    where undefined): ``average_precision``, ``uncertainty_metrics`` and
+    ``refinement_metrics`` under ``setting``."""
+    return {**average_precision(matches), **uncertainty_metrics(matches, setting), **refinement_metrics(matches, setting)}
 
 
 # ----------------------------------------------------------------------------- report

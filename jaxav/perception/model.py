@@ -79,9 +79,9 @@ def stage2_passes(
     seg = jax.nn.sigmoid(prop.cls_logit)
     pooled = rcnn_lib.pool(model.cfg.rcnn, points[..., :3], seg, prop.features, valid, prop.rois)
     roi_feature = model.rcnn.encode(pooled)
-    cls_logit, code, log_var = jax.vmap(lambda k: model.rcnn.head(roi_feature, k))(jax.random.split(key, num_samples))
-    boxes = rcnn_lib.roi_local_to_lidar(rcnn_lib.decode_roi_local(code, prop.rois), prop.rois)
-    return pooled, prop.rois, prop.roi_valid, boxes, log_var, jax.nn.sigmoid(cls_logit)
+    out = jax.vmap(lambda k: model.rcnn.head(roi_feature, k))(jax.random.split(key, num_samples))
+    boxes = rcnn_lib.roi_local_to_lidar(rcnn_lib.decode_roi_local(out.code, prop.rois), prop.rois)
+    return pooled, prop.rois, prop.roi_valid, boxes, out.log_var, jax.nn.sigmoid(out.cls_logit)
 
 
 def detect(model: PointRCNN, points: jax.Array, valid: jax.Array, key: jax.Array, num_samples: int) -> Detections:

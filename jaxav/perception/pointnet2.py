@@ -142,17 +142,20 @@ def interpolate(
 
 class SharedMLP(nnx.Module):
     """A point-wise MLP (the 1x1 convolutions of PointNet++): Linear, LayerNorm, ReLU per
-    layer over the last axis (Linear, ReLU with ``norm=False``). LayerNorm, not batch
-    norm: no batch statistics, so training and inference run the same function."""
+    layer over the last axis (Linear, ReLU with ``norm=False``; a leaky ReLU of slope
+    ``negative_slope`` below zero when it is not 0). LayerNorm, not batch norm: no batch
+    statistics, so training and inference run the same function."""
 
-    def __init__(self, channels: Sequence[int], *, norm: bool = True, rngs: nnx.Rngs):
+    def __init__(self, channels: Sequence[int], *, norm: bool = True, negative_slope: float = 0.0, rngs: nnx.Rngs):
         self.linears = nnx.List([nnx.Linear(a, b, rngs=rngs) for a, b in zip(channels[:-1], channels[1:])])
         self.norms = nnx.List([nnx.LayerNorm(b, rngs=rngs) for b in channels[1:]] if norm else [])
+        self.negative_slope = negative_slope
 
     def __call__(self, x: jax.Array) -> jax.Array:
         for i, linear in enumerate(self.linears):
             x = linear(x)
-            x = jax.nn.relu(self.norms[i](x) if self.norms else x)
+            x = self.norms[i](x) if self.norms else x
+            x = jax.nn.relu(x) if self.negative_slope == 0.0 else jax.nn.leaky_relu(x, self.negative_slope)
         return x
 
 

@@ -4,7 +4,8 @@ feature per RoI, and the stochastic head of the paper (Fig. 1-2).
 The encoder is deterministic and runs once per RoI; only ``RCNN.head`` (the three FC
 layers of 512, 1024 and D neurons, each followed by dropout, then the classification,
 refinement and aleatoric branches) is stochastic, so T Monte Carlo dropout passes vmap
-``head`` alone over T keys. Dropout takes explicit keys; there is no batch norm.
+``head`` alone over T keys. Dropout takes explicit keys; there is no batch norm (the head's
+LayerNorm normalises each RoI on its own).
 
 Box refinement is coded in the canonical frame of each RoI (origin at its centre, x
 along its heading), with the RoI as the anchor (``d_r = sqrt(l_r^2 + w_r^2)``):
@@ -46,6 +47,16 @@ class RCNNConfig:
     global_mlp: tuple[int, ...] = (256, 256, 512)  # last, group-all abstraction: the RoI feature
     dropout_fc: tuple[int, ...] = (512, 1024, 256)  # the paper's intermediate layers (512, 1024, D)
     dropout_rate: float = 0.5
+    # LayerNorm after every FC layer of the head (dropout stack and branches), and the slope
+    # below zero of its leaky ReLUs (0: ReLU). The defaults are the plain head that models
+    # saved before these fields existed have; configs/detector/* turn both on.
+    head_norm: bool = False
+    head_negative_slope: float = 0.0
+    # The refinement branch reads the RoI feature beside the dropout stack's output (False:
+    # the stack's output only, as models saved before this field). Through the stack alone
+    # the fine geometry of a RoI does not survive its dropout: refined boxes equal their
+    # proposals (issue 12); the stack's dropout still makes the passes' boxes differ.
+    refine_from_roi_feature: bool = False
     cls_fc: tuple[int, ...] = (256,)
     reg_fc: tuple[int, ...] = (256,)
     aleatoric_fc: int = 64  # width of lambda_roi, lambda_pred and the merged layer (Fig. 2)
@@ -68,6 +79,7 @@ class RCNNConfig:
         ] + [
             (len(self.dropout_fc) == 3, "dropout_fc", "the paper's head has three dropout layers (512, 1024, D)"),
             (0.0 <= self.dropout_rate < 1.0, "dropout_rate", "must lie in [0, 1)"),
+            (0.0 <= self.head_negative_slope < 1.0, "head_negative_slope", "must lie in [0, 1)"),
         ])
 
 
@@ -82,6 +94,24 @@ class RoITargets:
     reg_mask: jax.Array  # [S] regressed (IoU >= reg_fg_threshold)
     code: jax.Array  # [S, 7] canonical box code of the matched GT box
     local_box: jax.Array  # [S, 7] matched GT box in the RoI frame (metric, folded heading)
+
+
+@struct.dataclass
+class HeadOutput:
+    """One pass of the stochastic head on RoI features ``[..., F]``."""
+
+    cls_logit: jax.Array  # [...]
+    code: jax.Array  # [..., 7] canonical box code (refinement of the RoI)
+    log_var: jax.Array  # [..., 7] aleatoric log-variances, clamped to log_var_range
+    active: jax.Array  # [5] fraction of units that fire (> 0) for at least one input: FC 1-3, cls, reg branch
+
+
+HEAD_LAYERS = ("fc1", "fc2", "fc3", "cls", "reg")  # the layers of HeadOutput.active
+
+
+def firing_fraction(x: jax.Array) -> jax.Array:
+    """The fraction of the units (last axis) of activations ``x`` positive somewhere."""
+    return jnp.mean(jnp.any(x.reshape(-1, x.shape[-1]) > 0.0, axis=0))
 
 
 @struct.dataclass
@@ -219,7 +249,7 @@ def dropout(x: jax.Array, key: jax.Array, rate: float) -> jax.Array:
 class RCNN(nnx.Module):
     """Stage 2: ``encode`` pooled RoI points to a RoI feature (deterministic), ``head``
     the stochastic MC-dropout head with its classification, refinement and aleatoric
-    outputs (plain fully connected layers, no normalisation)."""
+    outputs (fully connected layers with LayerNorm and leaky ReLUs)."""
 
     def __init__(self, cfg: RCNNConfig, point_channels: int, *, rngs: nnx.Rngs):
         self.cfg = cfg
@@ -234,10 +264,16 @@ class RCNN(nnx.Module):
         self.global_mlp = SharedMLP((channels + 3, *cfg.global_mlp), rngs=rngs)
         fc = (cfg.global_mlp[-1], *cfg.dropout_fc)
         self.dropout_fc = nnx.List([nnx.Linear(a, b, rngs=rngs) for a, b in zip(fc[:-1], fc[1:])])
-        self.cls_hidden = SharedMLP((fc[-1], *cfg.cls_fc), norm=False, rngs=rngs)
+        self.dropout_norms = nnx.List([nnx.LayerNorm(b, rngs=rngs) for b in fc[1:]] if cfg.head_norm else [])
+        branch = dict(norm=cfg.head_norm, negative_slope=cfg.head_negative_slope, rngs=rngs)
+        self.cls_hidden = SharedMLP((fc[-1], *cfg.cls_fc), **branch)
         self.cls_out = nnx.Linear(cfg.cls_fc[-1], 1, rngs=rngs)
-        self.reg_hidden = SharedMLP((fc[-1], *cfg.reg_fc), norm=False, rngs=rngs)
-        self.reg_out = nnx.Linear(cfg.reg_fc[-1], ROI_CODE_SIZE, rngs=rngs)
+        reg_in = fc[-1] + (cfg.global_mlp[-1] if cfg.refine_from_roi_feature else 0)
+        self.reg_hidden = SharedMLP((reg_in, *cfg.reg_fc), **branch)
+        # Zero-initialised: an untrained head returns the RoI itself, and the first updates,
+        # which otherwise chase large random codes, do not switch the branch's units off.
+        zeros = nnx.initializers.zeros
+        self.reg_out = nnx.Linear(cfg.reg_fc[-1], ROI_CODE_SIZE, kernel_init=zeros, bias_init=zeros, rngs=rngs)
         a = cfg.aleatoric_fc
         self.lambda_roi = nnx.Linear(cfg.global_mlp[-1], a, rngs=rngs)
         self.lambda_pred = nnx.Linear(cfg.reg_fc[-1], a, rngs=rngs)
@@ -258,27 +294,35 @@ class RCNN(nnx.Module):
         roi_feature = jnp.max(self.global_mlp(jnp.concatenate([xyz, feats], -1)), axis=1)
         return jnp.where(pooled.nonempty[..., None], roi_feature.reshape(b, r, -1), 0.0)
 
-    def head(self, roi_feature: jax.Array, key: jax.Array | None) -> tuple[jax.Array, jax.Array, jax.Array]:
-        """One pass of the stochastic head on RoI features ``[..., F]``: FC 512 / 1024 / D
-        each with ReLU and dropout (key ``None``: no dropout), then ``(cls_logit [...],
-        code [..., 7], log_var [..., 7])``; the log-variance merges the branch on the RoI
-        feature (lambda_roi) and the one on the refinement features (lambda_pred)
-        (Fig. 2) and is clamped to ``log_var_range``."""
+    def head(self, roi_feature: jax.Array, key: jax.Array | None) -> HeadOutput:
+        """One pass of the stochastic head on RoI features ``[..., F]``: FC 512 / 1024 / D,
+        each with LayerNorm (``head_norm``), a leaky ReLU and dropout (key ``None``: no
+        dropout), then the classification and refinement branches (the latter also on the
+        RoI feature with ``refine_from_roi_feature``); the log-variance
+        merges the branch on the RoI feature (lambda_roi) and the one on the refinement
+        features (lambda_pred) (Fig. 2) and is clamped to ``log_var_range``."""
         cfg = self.cfg
         keys = None if key is None else jax.random.split(key, len(self.dropout_fc))
-        x = roi_feature
+        x, active = roi_feature, []
         for i, linear in enumerate(self.dropout_fc):
-            x = jax.nn.relu(linear(x))
+            x = linear(x)
+            x = self.dropout_norms[i](x) if self.dropout_norms else x
+            x = jax.nn.leaky_relu(x, cfg.head_negative_slope)
+            active.append(firing_fraction(x))
             if keys is not None:
                 x = dropout(x, keys[i], cfg.dropout_rate)
-        cls_logit = self.cls_out(self.cls_hidden(x))[..., 0]
-        reg_features = self.reg_hidden(x)
-        code = self.reg_out(reg_features)
+        cls_features = self.cls_hidden(x)
+        reg_features = self.reg_hidden(jnp.concatenate([x, roi_feature], -1) if cfg.refine_from_roi_feature else x)
         lam = jnp.concatenate(
             [jax.nn.relu(self.lambda_roi(roi_feature)), jax.nn.relu(self.lambda_pred(reg_features))], -1
         )
         log_var = self.log_var_out(jax.nn.relu(self.merged(lam)))
-        return cls_logit, code, jnp.clip(log_var, *cfg.log_var_range)
+        return HeadOutput(
+            cls_logit=self.cls_out(cls_features)[..., 0],
+            code=self.reg_out(reg_features),
+            log_var=jnp.clip(log_var, *cfg.log_var_range),
+            active=jnp.stack(active + [firing_fraction(cls_features), firing_fraction(reg_features)]),
+        )
 
 
 def pool(

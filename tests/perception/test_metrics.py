@@ -29,7 +29,7 @@ def _pad(x: np.ndarray, fill: float = 0.0) -> np.ndarray:
     return np.concatenate([x, np.full((CAPACITY - len(x),) + x.shape[1:], fill)])
 
 
-def _frame(gt_boxes, det_boxes, scores, difficulty=None, mutual_info=None, total=None) -> M.FrameMatches:
+def _frame(gt_boxes, det_boxes, scores, difficulty=None, mutual_info=None, total=None, roi=None) -> M.FrameMatches:
     """Matches of one frame built from unpadded arrays (all ground truths easy unless
     ``difficulty`` says otherwise)."""
     g, d = len(gt_boxes), len(det_boxes)
@@ -41,6 +41,7 @@ def _frame(gt_boxes, det_boxes, scores, difficulty=None, mutual_info=None, total
         entropy=_pad(np.zeros(d)),
         mutual_info=_pad(np.zeros(d) if mutual_info is None else mutual_info),
         valid=np.arange(CAPACITY) < d,
+        roi=None if roi is None else _pad(np.reshape(roi, (d, 7))),
     )
     gt = M.FrameGroundTruth(
         boxes=_pad(np.reshape(gt_boxes, (g, 7))),
@@ -347,3 +348,26 @@ def test_evaluate_end_to_end():
     assert "| BEV @ IoU 0.5 | 100.00 | 100.00 | 100.00 |" in table
     assert "| mutual information | 1.00 |" in table
     assert len(table.splitlines()) == 6 + 1 + 11 + 1 + 5  # three tables, blank lines between
+
+
+# ----------------------------------------------------------------------------- refinement
+
+
+def test_refinement_metrics_compare_refined_boxes_and_proposals_with_the_same_ground_truth():
+    # Car 0: refined exactly onto its ground truth from a proposal half a length ahead
+    # (same size, overlap of half the volume: IoU 1/3). Car 1: refined from an exact
+    # proposal to one a quarter length off (IoU (3/4) / (5/4) = 3/5). A false positive
+    # (no ground truth near) is left out.
+    gt = _cars(2)
+    gt[1, 3:6] = [5.0, 2.2, 1.8]
+    det = np.stack([gt[0], _shift_along_heading(gt[1], 0.25 * gt[1, 3]), _cars(4)[3]])
+    roi = np.stack([_shift_along_heading(gt[0], 0.5 * gt[0, 3]), gt[1], _cars(4)[3]])
+    out = M.refinement_metrics([_frame(gt, det, [0.9, 0.8, 0.7], roi=roi)])
+    assert out["refine/iou_3d/detection"] == pytest.approx((1.0 + 0.6) / 2, abs=1e-4)
+    assert out["refine/iou_3d/proposal"] == pytest.approx((1.0 / 3.0 + 1.0) / 2, abs=1e-4)
+    assert out["refine/iou_3d/gain"] == pytest.approx(((1.0 - 1.0 / 3.0) + (0.6 - 1.0)) / 2, abs=1e-4)
+    assert out["refine/improved"] == 0.5
+    for name in ("l", "w", "h"):  # the refined sizes are the true ones
+        assert out[f"refine/size_std_ratio/{name}"] == pytest.approx(1.0)
+    # Frames without proposals (the surrogate's) give no refinement keys.
+    assert M.refinement_metrics([_frame(gt, det, [0.9, 0.8, 0.7])]) == {}

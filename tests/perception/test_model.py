@@ -72,10 +72,13 @@ def _batch(cfg: DetectorConfig) -> tuple[jax.Array, jax.Array, jax.Array, jax.Ar
 
 @pytest.mark.slow
 def test_untrained_model_predicts_with_uncertainty_in_one_call():
-    """The invariants of ``predict`` on the detections of an untrained model."""
+    """The invariants of ``predict`` on the detections of an untrained model (whose
+    zero-initialised refinement layer is given random weights, so that the passes
+    differ in their boxes too)."""
     cfg = load_config(CONFIGS / "tiny.py")
     points, valid, _, _ = _batch(cfg)
     model = init_model(cfg, jax.random.key(0))
+    model.rcnn.reg_out.kernel[...] = 0.1 * jax.random.normal(jax.random.key(3), model.rcnn.reg_out.kernel.shape)
     det = predict(model, points, valid, jax.random.key(7), num_samples=cfg.num_samples)
     assert det.box.shape == (2, cfg.max_detections, 7) and det.total.shape == (2, cfg.max_detections, 7)
     ok = np.asarray(det.valid)

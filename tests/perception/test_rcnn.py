@@ -98,6 +98,9 @@ def test_head_dropout_passes():
     cfg = load_config("configs/detector/tiny.py").rcnn
     model = rcnn.RCNN(cfg, 32, rngs=nnx.Rngs(0))
     feat = jax.random.normal(jax.random.key(1), (2, 5, cfg.global_mlp[-1]))
+    untrained = nnx.jit(lambda model, feat: model.head(feat, None))(model, feat)
+    np.testing.assert_array_equal(untrained.code, 0.0)  # zero-initialised: an untrained head returns the RoI
+    model.reg_out.kernel[...] = jax.random.normal(jax.random.key(2), model.reg_out.kernel.shape)
 
     @nnx.jit
     def run(model, feat, keys):
@@ -106,13 +109,23 @@ def test_head_dropout_passes():
 
     keys = jax.random.split(jax.random.key(4), 6).at[1].set(jax.random.split(jax.random.key(4), 6)[0])
     det, passes = run(model, feat, keys)
-    assert det[0].shape == (2, 5) and det[1].shape == (2, 5, 7) and det[2].shape == (2, 5, 7)
-    assert passes[0].shape == (6, 2, 5) and passes[2].shape == (6, 2, 5, 7)
-    codes = np.asarray(passes[1])
+    assert det.cls_logit.shape == (2, 5) and det.code.shape == (2, 5, 7) and det.log_var.shape == (2, 5, 7)
+    assert passes.cls_logit.shape == (6, 2, 5) and passes.log_var.shape == (6, 2, 5, 7)
+    codes = np.asarray(passes.code)
     np.testing.assert_array_equal(codes[0], codes[1])  # same key, same pass
-    assert not np.allclose(codes[0], codes[2]) and not np.allclose(codes[2], det[1])
+    assert not np.allclose(codes[0], codes[2]) and not np.allclose(codes[2], det.code)
     lo, hi = cfg.log_var_range
-    assert np.all((np.asarray(passes[2]) >= lo) & (np.asarray(passes[2]) <= hi))
+    assert np.all((np.asarray(passes.log_var) >= lo) & (np.asarray(passes.log_var) <= hi))
+    # The firing fractions of the five head layers.
+    assert det.active.shape == (len(rcnn.HEAD_LAYERS),)
+    assert np.all((np.asarray(det.active) > 0.0) & (np.asarray(det.active) <= 1.0))
+
+
+def test_firing_fraction_counts_units_positive_for_some_input():
+    x = jnp.asarray([[[-1.0, 0.0, 2.0, -3.0]], [[-1.0, 0.0, -2.0, 0.5]]])  # [2, 1, 4]: units 2 and 3 fire
+    assert float(rcnn.firing_fraction(x)) == 0.5
+    assert float(rcnn.firing_fraction(-jnp.abs(x))) == 0.0
+
     x = jnp.ones((20000,))
     kept = rcnn.dropout(x, jax.random.key(5), 0.5)
     assert abs(float(jnp.mean(kept == 0)) - 0.5) < 0.02 and abs(float(kept.mean()) - 1.0) < 0.03

@@ -140,6 +140,7 @@ def _synthetic_frame(rng: np.random.Generator) -> metrics.FrameMatches:
         total=total,
         epistemic=None,
         aleatoric=None,
+        roi=None,
         entropy=1.0 - score,
         mutual_info=0.5 * (1.0 - score),
         matched=np.tile(matched, (len(metrics.MATCH_SETTINGS), 1)),

@@ -189,6 +189,27 @@ def test_a_non_finite_loss_stops_the_run_naming_the_step_and_frames_and_keeps_th
     mngr.close()
 
 
+@pytest.mark.slow
+def test_stage1_from_trains_stage_2_on_a_trained_models_frozen_stage_1(uninterrupted, tmp_path, capsys):
+    cfg = train_config.load(TINY, ["rpn_epochs=0", f"stage1_from={uninterrupted / 'model'}"])
+    train_and_evaluate(cfg, tmp_path / "stage2")
+    trained = nnx.state(checkpoint.load_model(uninterrupted / "model"))
+    new = nnx.state(checkpoint.load_model(tmp_path / "stage2" / "model"))
+    for x, y in zip(jax.tree.leaves(new["rpn"]), jax.tree.leaves(trained["rpn"])):
+        np.testing.assert_array_equal(x, y)  # stage 1 as trained, and frozen
+    assert not all(np.array_equal(x, y) for x, y in zip(jax.tree.leaves(new["rcnn"]), jax.tree.leaves(trained["rcnn"])))
+    train = [r for r in read_records(tmp_path / "stage2" / "metrics.jsonl") if r["split"] == "train"]
+    assert [r["phase"] for r in train] == ["rcnn"] * 2 + ["aleatoric"] * 2
+    for name in ("fc1", "fc2", "fc3", "cls", "reg"):  # the head's firing fractions are logged
+        assert all(0.0 <= r[f"active_{name}"] <= 1.0 for r in train)
+    # A model whose stage 1 is built otherwise: one line naming the field, before any work.
+    with pytest.raises(SystemExit) as exit_info:
+        main(["--config", str(TINY), "--workdir", str(tmp_path / "other"), "--set", "rpn_epochs=0",
+              f"stage1_from={ROOT / 'checkpoints' / 'cpu'}"])
+    assert exit_info.value.code == 1 and "its detector's backbone differs" in capsys.readouterr().err
+    assert not (tmp_path / "other").exists()
+
+
 def test_bad_configurations_give_clear_errors(capsys, tmp_path):
     with pytest.raises(ConfigError, match=r"TrainConfig has no field 'batchsize'"):
         train_config.load(TINY, ["batchsize=4"])
