@@ -221,15 +221,7 @@ def tracking(argv: list[str]) -> int:
             rows.append(replay_lib.tracking_errors(run, loop))
             bar.update()
     bar.close()
-    errors = np.concatenate(rows)
-    steps = []
-    for k in range(1, loop.replan_every + 1):
-        at = errors[errors[:, 0] == k]
-        rms, sd = np.sqrt(np.mean(at[:, 1:4] ** 2, 0)), np.median(at[:, 4:7], 0)
-        steps.append({"step": k, "time_s": round(k * loop.env.dt, 2), "samples": len(at),
-                      "rms_error": dict(zip(("along_m", "across_m", "yaw_rad"), np.round(rms, 4).tolist())),
-                      "planner_sd": dict(zip(("along_m", "across_m", "yaw_rad"), np.round(sd, 4).tolist())),
-                      "sd_over_rms": np.round(sd / np.maximum(rms, 1e-9), 2).tolist()})
+    steps = replay_lib.tracking_summary(np.concatenate(rows), loop.replan_every, loop.env.dt)
     print(json.dumps({"out": args.out, "planner": loop.planner.name, "episodes": len(rows), "steps": steps},
                      indent=2))
     return 0

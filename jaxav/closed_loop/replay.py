@@ -103,6 +103,27 @@ def tracking_errors(run: Replay, cfg: rollout.ClosedLoopConfig) -> np.ndarray:
     return np.concatenate(rows, 0) if rows else np.zeros((0, 7))
 
 
+def tracking_summary(errors: np.ndarray, replan_every: int, dt: float) -> list[dict]:
+    """Per executed step ``k = 1 .. replan_every`` of a cycle, from ``tracking_errors``
+    rows ``[n, 7]``: the number of samples, the RMS tracking error and the median planner
+    standard deviation (along, across, yaw) and their ratio; ``None`` for a step with no
+    samples (every path of the replays shorter than it), never NaN."""
+    names = ("along_m", "across_m", "yaw_rad")
+    steps = []
+    for k in range(1, replan_every + 1):
+        at = errors[errors[:, 0] == k]
+        row = {"step": k, "time_s": round(k * dt, 2), "samples": len(at)}
+        if len(at):
+            rms, sd = np.sqrt(np.mean(at[:, 1:4] ** 2, 0)), np.median(at[:, 4:7], 0)
+            row |= {"rms_error": dict(zip(names, np.round(rms, 4).tolist())),
+                    "planner_sd": dict(zip(names, np.round(sd, 4).tolist())),
+                    "sd_over_rms": np.round(sd / np.maximum(rms, 1e-9), 2).tolist()}
+        else:
+            row |= {"rms_error": None, "planner_sd": None, "sd_over_rms": None}
+        steps.append(row)
+    return steps
+
+
 def save_animation(path: str | pathlib.Path, run: Replay, scenario: Scenario, cfg: rollout.ClosedLoopConfig,
                    title: str = "", every: int = 2, n_std: float = 2.0) -> pathlib.Path:
     """An animated GIF of ``run``, one frame every ``every`` steps (matplotlib's Pillow

@@ -498,7 +498,8 @@ def _cell(metrics: dict[str, float], key: str, scale: float = 1.0) -> str:
 def format_markdown(metrics: dict[str, float]) -> str:
     """Markdown tables of ``evaluate``'s dict: Car AP|R40 per setting and level; per box
     parameter NLL, 1- and 2-sigma coverage (%), ECE and the Spearman correlations of
-    the total sigma; the false-positive AUROCs. Missing or NaN values show as ``-``."""
+    the total sigma; the false-positive AUROCs; what stage 2 adds to its proposals, when
+    the dict has it. Missing or NaN values show as ``-``."""
     lines = ["| Car AP (R40) | Easy | Moderate | Hard |", "|---|---|---|---|"]
     for kind, threshold in MATCH_SETTINGS:
         cells = [_cell(metrics, f"ap/{kind}@{threshold}/{name}") for name in LEVELS]
@@ -521,4 +522,16 @@ def format_markdown(metrics: dict[str, float]) -> str:
     lines += ["", "| False vs true detections | AUROC |", "|---|---|"]
     for key, label in (("mutual_info", "mutual information"), ("entropy", "predictive entropy"), ("score", "1 - score")):
         lines.append(f"| {label} | {_cell(metrics, f'fp_auroc/{key}')} |")
+    if "refine/iou_3d/gain" in metrics:
+        lines += [
+            "",
+            "| Stage 2 on its proposals | mean 3D IoU, refined | mean 3D IoU, proposals | gain | improved (%) "
+            "| size std / true size std (l, w, h) |",
+            "|---|---|---|---|---|---|",
+            "| true positives | " + " | ".join([
+                _cell(metrics, "refine/iou_3d/detection"), _cell(metrics, "refine/iou_3d/proposal"),
+                _cell(metrics, "refine/iou_3d/gain"), _cell(metrics, "refine/improved", 100.0),
+                ", ".join(_cell(metrics, f"refine/size_std_ratio/{q}") for q in "lwh"),
+            ]) + " |",
+        ]  # fmt: skip
     return "\n".join(lines) + "\n"

@@ -2,6 +2,7 @@
 cycle's plan as recorded (the same tree samples), and a GIF with its frames."""
 
 import dataclasses
+import json
 
 import jax
 import numpy as np
@@ -50,3 +51,16 @@ def test_replay_reproduces_the_episode_and_draws_it(tmp_path):
     np.testing.assert_allclose(np.hypot(rows[0, 1], rows[0, 2]), np.linalg.norm(executed - waypoint[:2]), rtol=1e-5,
                                atol=1e-6)
     np.testing.assert_allclose(rows[0, 4] ** 2 + rows[0, 5] ** 2, np.trace(cov[:2, :2]), rtol=1e-5)
+
+
+def test_tracking_summary_reports_a_step_without_samples_as_none_not_nan():
+    # Two samples at step 1, none at step 2 (every path shorter), one at step 3.
+    rows = np.array([[1, 0.3, -0.4, 0.0, 0.1, 0.2, 0.01],
+                     [1, -0.3, 0.4, 0.2, 0.3, 0.2, 0.03],
+                     [3, 1.0, 0.0, 0.0, 0.5, 0.5, 0.05]])
+    steps = R.tracking_summary(rows, replan_every=3, dt=0.1)
+    assert [s["samples"] for s in steps] == [2, 0, 1] and [s["time_s"] for s in steps] == [0.1, 0.2, 0.3]
+    assert steps[0]["rms_error"] == {"along_m": 0.3, "across_m": 0.4, "yaw_rad": round(np.sqrt(0.02), 4)}
+    assert steps[0]["planner_sd"] == {"along_m": 0.2, "across_m": 0.2, "yaw_rad": 0.02}
+    assert steps[1]["rms_error"] is None and steps[1]["planner_sd"] is None and steps[1]["sd_over_rms"] is None
+    assert json.loads(json.dumps(steps, allow_nan=False)) == steps  # valid JSON
