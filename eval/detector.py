@@ -14,13 +14,16 @@ On the first ``--frames`` frames of the val split of the model's own training da
   (the same metrics) and ``surrogate.md`` (detector and surrogate on that second half,
   side by side, also printed);
 - when ``--kitti DIR`` holds KITTI-layout frames (``training/{velodyne,label_2,calib}``):
-  ``kitti_metrics.json``, the same metrics on every frame there (a sanity check on real
-  data; Vans count as background there, since the pipeline keeps Car labels only).
+  ``kitti_metrics.json``, the same metrics on every frame there, points and labels
+  cropped to the camera's field of view (``--kitti-fov``; KITTI labels cars only there)
+  (a sanity check on real data; Vans count as background there, since the pipeline
+  keeps Car labels only).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import pathlib
 
 import jax
@@ -61,11 +64,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--samples", type=int, default=None, help="MC-dropout passes T (default: the model's)")
     parser.add_argument("--out", default="out/detector", help="folder for the metrics and the figure")
     parser.add_argument("--kitti", default="../shared/data/kitti", help="KITTI-layout directory for a sanity check")
+    parser.add_argument("--kitti-fov", type=float, default=dataset.KITTI_CAMERA_FOV,
+                        help="degrees of the camera view the KITTI frames are cropped to (0: no crop): KITTI labels "
+                             "cars only there")
     parser.add_argument("--seed", type=int, default=0, help="dropout keys, point sampling, surrogate samples")
     parser.add_argument("--no-surrogate", action="store_true", help="do not fit, save and score the surrogate")
     args = parser.parse_args(argv)
     if args.frames <= 0 or (args.samples is not None and args.samples <= 0):
         parser.error(f"--frames {args.frames} and --samples {args.samples} must be positive")
+    if not 0.0 <= args.kitti_fov <= 360.0:
+        parser.error(f"--kitti-fov {args.kitti_fov}: expected 0 to 360 degrees")
 
     model_dir = pathlib.Path(args.model)
     try:
@@ -133,12 +141,14 @@ def main(argv: list[str] | None = None) -> int:
             real = dataset.kitti_source(kitti_root, "all")
         except kitti.KittiFormatError as e:
             parser.error(str(e))
+        kitti_cfg = dataclasses.replace(data_cfg, field_of_view=args.kitti_fov)
         kitti_matches = scoring.match_source(
-            model, real, data_cfg, batch_size, args.seed, jax.random.fold_in(key, 2), args.samples
+            model, real, kitti_cfg, batch_size, args.seed, jax.random.fold_in(key, 2), args.samples
         )
         kitti_results = metrics.evaluate(kitti_matches)
         _write_json(out / "kitti_metrics.json", kitti_results)
-        print(f"KITTI {kitti_root}: {len(real)} frames\n")
+        view = f"cropped to the camera's {args.kitti_fov:g} degrees" if args.kitti_fov else "not cropped"
+        print(f"KITTI {kitti_root}: {len(real)} frames, {view} (KITTI labels cars only in the camera view)\n")
         print(scoring.comparison_markdown({"KITTI": kitti_results}, KEY_METRICS))
     else:
         print(f"KITTI check skipped: no directory {kitti_root}")

@@ -21,7 +21,8 @@ arrays, in this order (the order of OpenPCDet's PointRCNN pipeline):
 2. train only: ground-truth sampling (when ``cfg.gt_sample_cars > 0`` and a
    ``Database`` is given), then random flip about the x axis, global rotation about
    z and global scaling (``augment``);
-3. crop the points to ``cfg.point_range``; keep the boxes whose centre lies inside it
+3. crop the points to ``cfg.point_range`` and, with ``cfg.field_of_view > 0``, to that
+   view around the x axis (``in_view``); keep the boxes whose centre lies inside the crop
    in bird's-eye view and that hold at least ``cfg.min_points`` of the cropped points
    (``geometry.points_in_boxes``); keep the ``cfg.max_boxes`` nearest of those (in BEV
    distance from the sensor), sorted nearest first, and count the others in
@@ -67,6 +68,7 @@ from jaxav.sim import lidar
 from jaxav.sim import scenario as scenario_lib
 
 SOURCES = ("simulated", "kitti")
+KITTI_CAMERA_FOV = 81.4  # degrees, horizontal view of KITTI's left colour camera: 2 atan(1242 / 2 / 721.5)
 SPLITS = ("train", "val", "all")
 IMAGE_SETS = "ImageSets"
 # First entries of the SeedSequence of each random stream (keeps the streams apart).
@@ -91,6 +93,9 @@ class DataConfig:
     max_boxes: int = 32  # G, ground-truth slots per frame
     point_range: tuple[float, float, float, float, float, float] = (0.0, -40.0, -3.0, 70.4, 40.0, 1.0)
     # (x_min, y_min, z_min, x_max, y_max, z_max) m, LiDAR frame; PointRCNN's front view
+    # degrees; > 0 also crops points and boxes to the azimuths within +-field_of_view / 2 of the x axis:
+    # KITTI labels cars only in its camera's view (KITTI_CAMERA_FOV), where PointRCNN also samples its points
+    field_of_view: float = 0.0
     min_points: int = 1  # boxes with fewer cropped points are dropped
     far_depth: float = 40.0  # m, points at least this far (3D range) are kept first by sampling
     flip: bool = True  # train: flip about the x axis with probability 1/2
@@ -111,6 +116,7 @@ class DataConfig:
             (self.max_boxes > 0, "max_boxes", "must be positive"),
             (len(self.point_range) == 6 and all(a < b for a, b in zip(lo, hi)), "point_range",
              "must be (x_min, y_min, z_min, x_max, y_max, z_max) with min < max"),
+            (0.0 <= self.field_of_view <= 360.0, "field_of_view", "must lie in [0, 360] degrees (0: no crop)"),
             (self.min_points >= 0, "min_points", "must be >= 0"),
             (self.rotation[0] <= self.rotation[1], "rotation", "must be an increasing (min, max) pair"),
             (0.0 < self.scaling[0] <= self.scaling[1], "scaling", "must be an increasing positive (min, max) pair"),
@@ -467,6 +473,18 @@ def _in_range(xyz: np.ndarray, point_range: tuple[float, ...]) -> np.ndarray:
     return np.all((xyz >= lo) & (xyz <= hi), -1)
 
 
+def in_view(xy: np.ndarray, field_of_view: float) -> np.ndarray:
+    """Whether points ``[..., 2]`` (BEV) lie within ``field_of_view`` degrees centred on
+    the x axis (all of them for 0, no crop)."""
+    if field_of_view <= 0.0:
+        return np.ones(xy.shape[:-1], bool)
+    return np.abs(np.degrees(np.arctan2(xy[..., 1], xy[..., 0]))) <= 0.5 * field_of_view
+
+
+def _in_crop(xyz: np.ndarray, cfg: DataConfig) -> np.ndarray:
+    return _in_range(xyz, cfg.point_range) & in_view(xyz[..., :2], cfg.field_of_view)
+
+
 def make_example(
     frame: Frame, rng: np.random.Generator, cfg: DataConfig, train: bool, database: Database | None = None
 ) -> dict[str, np.ndarray]:
@@ -482,9 +500,9 @@ def make_example(
     if train:
         points, boxes = augment(points, boxes, rng, cfg)
 
-    points = points[_in_range(points[:, :3], cfg.point_range)]
+    points = points[_in_crop(points[:, :3], cfg)]
     num_points = points_in_boxes(points, boxes).sum(0)
-    good = _in_range(boxes[:, :2], cfg.point_range) & (num_points >= cfg.min_points)
+    good = _in_crop(boxes[:, :2], cfg) & (num_points >= cfg.min_points)
     distance = np.hypot(boxes[:, 0], boxes[:, 1])
     order = np.flatnonzero(good)[np.argsort(distance[good], kind="stable")]
     kept, dropped = order[: cfg.max_boxes], max(len(order) - cfg.max_boxes, 0)

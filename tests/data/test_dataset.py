@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from jaxav import geometry
+from jaxav.config import ConfigError
 from jaxav.data import dataset as ds
 from jaxav.data import generate, kitti
 from jaxav.sim import lidar
@@ -216,6 +217,25 @@ def test_make_example_filters_classes_nan_range_and_points():
     np.testing.assert_allclose(example["boxes"][:2], frame.boxes[:2], rtol=1e-6)
     np.testing.assert_array_equal(example["occlusion"][:2], [0, 1])
     np.testing.assert_allclose(example["occluded_fraction"][:2], [0.1, 0.4])
+
+
+def test_make_example_crops_points_and_boxes_to_the_field_of_view():
+    # Cars at azimuths 0, 30 and 60 degrees, 20 m away: a 90-degree view keeps the first two.
+    boxes = [[20.0 * math.cos(a), 20.0 * math.sin(a), -0.9, 4.0, 1.6, 1.5, a] for a in np.radians([0.0, 30.0, 60.0])]
+    frame = _synthetic_frame(boxes, _rng(10), background=4000)
+    cfg = dataclasses.replace(SMALL, num_points=4096, field_of_view=90.0)
+    example = ds.make_example(frame, _rng(0), cfg, train=False)
+    np.testing.assert_allclose(example["boxes"][example["box_valid"]], frame.boxes[:2], rtol=1e-6)
+    kept = example["points"][example["point_valid"]]
+    azimuth = np.degrees(np.arctan2(kept[:, 1], kept[:, 0]))
+    assert np.all(np.abs(azimuth) <= 45.0)
+    front = frame.points[(frame.points[:, 0] >= 0.0) & (frame.points[:, 2] >= -3.0) & (frame.points[:, 2] <= 1.0)]
+    in_view = np.abs(np.degrees(np.arctan2(front[:, 1], front[:, 0]))) <= 45.0
+    assert len(kept) == in_view.sum() < len(front)  # fewer than 4096: every point in view, none outside
+    # 0 does not crop; the whole front half is kept.
+    assert ds.in_view(np.array([[1.0, 5.0], [-1.0, 0.0]]), 0.0).all()
+    with pytest.raises(ConfigError, match="field_of_view=400.0: must lie in"):
+        dataclasses.replace(SMALL, field_of_view=400.0)
 
 
 def test_ground_truth_sampling():
