@@ -483,7 +483,11 @@ def evaluate(matches: Sequence[FrameMatches], setting: tuple[str, float] = UNCER
     """All metrics of the matched frames as one flat dict of floats (JSON-ready; NaN
     where undefined): ``average_precision``, ``uncertainty_metrics`` and
     ``refinement_metrics`` under ``setting``."""
-    return {**average_precision(matches), **uncertainty_metrics(matches, setting), **refinement_metrics(matches, setting)}
+    return {
+        **average_precision(matches),
+        **uncertainty_metrics(matches, setting),
+        **refinement_metrics(matches, setting),
+    }
 
 
 # ----------------------------------------------------------------------------- report
