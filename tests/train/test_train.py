@@ -207,6 +207,9 @@ def test_stage1_from_trains_stage_2_on_a_trained_models_frozen_stage_1(uninterru
         main(["--config", str(TINY), "--workdir", str(tmp_path / "other"), "--set", "rpn_epochs=0",
               f"stage1_from={ROOT / 'checkpoints' / 'cpu'}"])
     assert exit_info.value.code == 1 and "its detector's backbone differs" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exit_info:
+        main(["--config", str(TINY), "--workdir", str(tmp_path / "other"), "--set", f"stage1_from={tmp_path / 'nowhere'}"])
+    assert exit_info.value.code == 1 and "nowhere: no such model directory" in capsys.readouterr().err
     assert not (tmp_path / "other").exists()
 
 
