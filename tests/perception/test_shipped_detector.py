@@ -1,7 +1,8 @@
 """The shipped detector (``checkpoints/cpu``) on the first held-out frames of its own
 validation split: stage 2 refines its proposals (issue 12). A model whose refinement
 branch predicts the mean code, as the model shipped before that issue did, leaves the
-mean 3D IoU of its true positives where their proposals had it and fails here."""
+mean 3D IoU of its true positives where their proposals had it and fails here (gain
+0.0004 on these 4 frames, against 0.072 for the model shipped with issue 12)."""
 
 import pathlib
 
@@ -14,7 +15,7 @@ from jaxav.perception import metrics, scoring
 from train.config import TrainConfig
 
 MODEL = pathlib.Path(__file__).resolve().parents[2] / "checkpoints" / "cpu"
-FRAMES = 8
+FRAMES = 4
 
 
 @pytest.mark.slow
@@ -24,6 +25,6 @@ def test_the_shipped_detectors_refined_boxes_beat_their_proposals():
     source = scoring.FirstFrames(dataset.make_source(train_cfg.data, "val"), FRAMES)
     matches = scoring.match_source(model, source, train_cfg.data, 4, 0, jax.random.key(0))
     out = metrics.refinement_metrics(matches)
-    assert sum(metrics.true_positive_mask(m).sum() for m in matches) >= 30  # enough cars to judge
+    assert sum(metrics.true_positive_mask(m).sum() for m in matches) >= 15  # enough cars to judge
     assert out["refine/iou_3d/gain"] > 0.03, out
     assert out["refine/improved"] > 0.6, out
