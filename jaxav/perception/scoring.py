@@ -91,16 +91,17 @@ _simulate = jax.jit(generate.simulate, static_argnums=1)
 
 def hidden_vehicles(source: dataset.SimulatedSource, index: int, cfg: dataset.DataConfig) -> np.ndarray:
     """The LiDAR-frame boxes ``[U, 7]`` of the vehicles of frame ``index`` of a simulated
-    source whose centre lies in the BEV part of ``cfg.point_range`` but which got fewer
-    than ``max(cfg.min_points, 1)`` returns (in ``cfg.field_of_view`` where it crops): vehicles the ground truth of the pipeline
-    leaves out, and which no detector sees. (The frame is simulated again, its scan
+    source whose centre lies in the BEV part of ``cfg.point_range`` (and in
+    ``cfg.field_of_view`` where it crops) but which got fewer than ``max(cfg.min_points,
+    1)`` returns: vehicles the ground truth of the pipeline leaves out, and which no
+    detector sees. (The frame is simulated again, its scan
     included, since ``dataset.Frame`` keeps only vehicles with returns.)"""
     labels = _simulate(generate.frame_key(source.seed, int(source.indices[index])), source.config).labels
     labels = jax.tree.map(np.asarray, labels)
     x_min, y_min, x_max, y_max = bev_range(cfg)
     x, y = labels.boxes[:, 0], labels.boxes[:, 1]
-    inside = (x >= x_min) & (x <= x_max) & (y >= y_min) & (y <= y_max) & dataset.in_view(labels.boxes[:, :2],
-                                                                                          cfg.field_of_view)
+    inside = (x >= x_min) & (x <= x_max) & (y >= y_min) & (y <= y_max)
+    inside &= dataset.in_view(labels.boxes[:, :2], cfg.field_of_view)
     return labels.boxes[labels.valid & inside & (labels.num_points < max(cfg.min_points, 1))].astype(np.float64)
 
 
