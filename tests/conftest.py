@@ -44,6 +44,18 @@ def pytest_configure(config):
                       float(os.environ.get("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", MIN_CACHED_COMPILE_S)))
 
 
+def pytest_collection_modifyitems(config, items):
+    """Files with more slow checks first (then files with more tests): xdist's ``loadfile``
+    hands files to the workers in collection order (``--no-loadscope-reorder`` in
+    ``pyproject.toml``), so the long ones start first and the short ones fill the gaps
+    at the end; the suite's wall time is its busiest worker's."""
+    slow, count = {}, {}
+    for item in items:
+        count[item.path] = count.get(item.path, 0) + 1
+        slow[item.path] = slow.get(item.path, 0) + (item.get_closest_marker("slow") is not None)
+    items.sort(key=lambda item: (-slow[item.path], -count[item.path], str(item.path)))  # stable within a file
+
+
 def pytest_unconfigure(config):
     if hasattr(config, "jaxav_cache"):
         shutil.rmtree(config.jaxav_cache, ignore_errors=True)

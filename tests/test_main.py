@@ -48,11 +48,13 @@ def test_closed_loop_main_job_writes_the_tables_and_figures_and_resumes(tmp_path
     assert main(["--config", "configs/eval/tiny.py", "--out", str(tmp_path)]) == 0
     assert made == [] and (tmp_path / "table.md").read_text() == table
 
-    # Killed while writing its last chunk (half a temporary file on the disk, no outputs):
-    # run again, it computes that chunk and gives the same outputs.
+    # Killed while writing its last chunk (half a temporary file on the disk, no outputs),
+    # and another chunk truncated (a full disk, a copy cut short): run again, it computes
+    # both, says why for the truncated one, and gives the same chunks and outputs.
     monkeypatch.undo()
     last = max((tmp_path / "chunks").glob("*.npz"), key=lambda p: p.stat().st_mtime_ns)
-    saved = dict(np.load(last))
+    broken = sorted((tmp_path / "chunks").glob("t1-pu_rrt-*.npz"))[0]
+    saved = {path: dict(np.load(path)) for path in (last, broken)}
     last.unlink()
     for name in ("table.md", "results.json", "results.csv"):
         (tmp_path / name).unlink()
@@ -68,19 +70,16 @@ def test_closed_loop_main_job_writes_the_tables_and_figures_and_resumes(tmp_path
     with pytest.raises(Killed):
         main(["--config", "configs/eval/tiny.py", "--out", str(tmp_path)])
     monkeypatch.undo()
-    assert main(["--config", "configs/eval/tiny.py", "--out", str(tmp_path)]) == 0
-    assert (tmp_path / "table.md").read_text() == table
-    again = np.load(last)
-    assert set(again.files) == set(saved) and all(
-        np.array_equal(again[k], saved[k]) for k in saved if k != "extra.wall_s")
-
-    # A truncated chunk (a full disk, a copy cut short) is computed again, and said so.
-    broken = sorted((tmp_path / "chunks").glob("t1-pu_rrt-*.npz"))[0]
     broken.write_bytes(broken.read_bytes()[:1000])
     capsys.readouterr()
     assert main(["--config", "configs/eval/tiny.py", "--out", str(tmp_path)]) == 0
     assert f"{broken}: unreadable (BadZipFile" in capsys.readouterr().out
     assert (tmp_path / "table.md").read_text() == table
+    for path, before in saved.items():
+        again = np.load(path)
+        assert set(again.files) == set(before), path
+        for k in set(before) - {"extra.wall_s"}:
+            np.testing.assert_array_equal(again[k], before[k], err_msg=f"{path.name} {k}")
 
 
 def test_chunk_files_are_named_by_the_computation_and_its_inputs():
