@@ -9,6 +9,8 @@
   ``--out``) side by side, e.g. the detector against the surrogate on the same scenarios.
 - ``python -m eval detector ...``: the detection evaluation (``eval/detector.py``).
 - ``python -m eval scene``: one simulated scene and its LiDAR scan, ``scene.png``.
+- ``python -m eval sensor``: the simulated LiDAR against real KITTI scans, points per
+  car, intensity by class, ground share and ground residual (``eval/sensor.py``).
 - ``python -m eval replay OUT --episode SET/INDEX``: one episode of a finished
   evaluation again, as an animated GIF (true boxes, beliefs and their ellipses, each
   cycle's tree and path, the judged risk).
@@ -270,6 +272,10 @@ def _subcommand(argv: list[str]) -> int:
         from eval import detector
 
         return detector.main(argv[1:])
+    if argv[:1] == ["sensor"]:
+        from eval import sensor
+
+        return sensor.main(argv[1:])
     if argv[:1] == ["scene"]:
         return scene(argv[1:])
     if argv[:1] == ["compare"]:

@@ -107,8 +107,8 @@ def test_the_computation_of_a_chunk_changes_with_what_the_episodes_compute_only(
 
     first = computation(cfg.planners[0])
     assert "loc(" not in first and "stablehlo." in first  # no source locations: comments and line numbers do not count
-    assert computation(dataclasses.replace(cfg.planners[0], name="renamed")) == first  # a label is not computation
-    assert computation(dataclasses.replace(cfg.planners[0], p_safe=0.9)) == first  # p_safe is an argument
+    # A label is not computation, and p_safe is an argument (one lowering for both).
+    assert computation(dataclasses.replace(cfg.planners[0], name="renamed", p_safe=0.9)) == first
     assert computation(dataclasses.replace(cfg.planners[0], max_iterations=7)) != first
 
 

@@ -38,7 +38,7 @@ def get_config() -> DetectorConfig:
             head_negative_slope=0.1,
             refine_from_roi_feature=True,
             dropout_fc=(64, 128, 64),
-            dropout_rate=0.1,  # the paper uses 0.5; these narrow layers overfit in 250 steps with 0.1
+            dropout_rate=0.1,  # the paper uses 0.5; these narrow layers overfit in 160 steps with 0.1 (tests/perception/test_model.py)
             cls_fc=(32,),
             reg_fc=(32,),
             aleatoric_fc=16,

@@ -181,6 +181,16 @@ def _sample_clutter(key: jax.Array, cfg: ScenarioConfig) -> Clutter:
     return Clutter(boxes=boxes, kind=kind, valid=valid)
 
 
+def road_of(cfg: ScenarioConfig) -> Road:
+    """The road every scenario of ``cfg`` drives on."""
+    return Road(
+        lane_width=jnp.asarray(cfg.lane_width, jnp.float32),
+        num_lanes=jnp.asarray(cfg.num_lanes, jnp.int32),
+        x_min=jnp.asarray(-cfg.road_behind, jnp.float32),
+        x_max=jnp.asarray(cfg.road_ahead, jnp.float32),
+    )
+
+
 def sample(key: jax.Array, cfg: ScenarioConfig) -> Scenario:
     """Samples one scenario. Jittable with ``cfg`` static; vmap over ``key`` for a batch."""
     k_lane, k_goal_lane, k_goal, k_speed, k_veh, k_clut = jax.random.split(key, 6)
@@ -190,12 +200,7 @@ def sample(key: jax.Array, cfg: ScenarioConfig) -> Scenario:
     step = jnp.where(ego_lane == 0, 1, jnp.where(ego_lane == cfg.num_lanes - 1, -1, step))
     goal_lane = (ego_lane + step).astype(jnp.int32)
     goal_x = jax.random.uniform(k_goal, (), minval=cfg.goal_distance[0], maxval=cfg.goal_distance[1])
-    road = Road(
-        lane_width=jnp.asarray(cfg.lane_width, jnp.float32),
-        num_lanes=jnp.asarray(cfg.num_lanes, jnp.int32),
-        x_min=jnp.asarray(-cfg.road_behind, jnp.float32),
-        x_max=jnp.asarray(cfg.road_ahead, jnp.float32),
-    )
+    road = road_of(cfg)
     ego_speed = jax.random.uniform(k_speed, (), minval=cfg.ego_speed_range[0], maxval=cfg.ego_speed_range[1])
     ego_state = jnp.stack([0.0, road.lane_center(ego_lane), 0.0, ego_speed])
     goal = jnp.stack([goal_x, road.lane_center(goal_lane), 0.0])

@@ -27,13 +27,13 @@ from jaxav.perception.model import init_model
 from jaxav.perception.uncertainty import spatial_uncertainty
 from jaxav.planning.types import Path, PlanResult
 from jaxav.sim import env
-from jaxav.sim.scenario import ScenarioConfig, sample
+from jaxav.sim.scenario import ScenarioConfig, road_of, sample
 from tests.perception.test_surrogate import BEV_RANGE, _synthetic_frame
 
 SMALL = dict(max_iterations=40, max_nodes=800, max_path_len=128)
 PLANNERS = [dataclasses.replace(load_config(f"configs/planner/{n}.py"), **SMALL) for n in ("pu_rrt", "cc_rrt")]
 ENV = env.EnvConfig(max_steps=20)
-ROAD = sample(jax.random.key(0), ScenarioConfig()).road  # 4 lanes of 3.6 m
+ROAD = road_of(ScenarioConfig())  # 4 lanes of 3.6 m
 
 
 @pytest.fixture(scope="module")

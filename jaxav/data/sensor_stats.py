@@ -1,0 +1,149 @@
+"""What a LiDAR scan looks like, in numbers that a simulated and a real scan can share:
+the statistics of ``python -m eval sensor`` (issue 12, item 3).
+
+They need nothing but a KITTI-layout frame (points and labelled boxes in the LiDAR
+frame), so they are computed the same way on simulated and real frames:
+
+- **points per car** by distance: the points inside each labelled car box;
+- **intensity by class**: of the points on cars and of the ground points;
+- **ground share**: the fraction of the returns within ``max_range`` that are ground;
+- **ground residual** by distance: the spread of the ground points about the fitted
+  ground plane, what range noise, beam divergence and road roughness leave on a
+  surface known to be flat (a scan whose range noise grows with distance shows it
+  growing; a real scan has no other ground truth for its noise).
+
+The ground has no labels in a real scan: it is the set of points outside every
+labelled box within ``GROUND_BAND`` of a plane ``z = a x + b y + c`` fitted by least
+squares, refitted on its own band a few times from the flat plane at the sensor's
+mount height (``fit_ground``). Only the points and cars within the camera's field of
+view are counted (``field_of_view``; 0 counts all): KITTI labels cars only there.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from jaxav.data import dataset
+
+RANGE_BINS = (0.0, 10.0, 20.0, 30.0, 40.0, 50.0, 70.0)  # m, bird's-eye-view distance of a car or a point
+GROUND_BAND = 0.2  # m about the ground plane
+FIT_BAND = 0.5  # m about the flat start plane for the first fit
+FIT_ITERATIONS = 3
+
+
+@dataclasses.dataclass(frozen=True)
+class FrameStats:
+    """The statistics of one frame (module docstring), in the field of view."""
+
+    car_points: np.ndarray  # [K] int, points inside each labelled car box
+    car_distance: np.ndarray  # [K] m, BEV distance of each car's centre
+    car_intensity: np.ndarray  # [M] intensity of the points inside car boxes
+    ground_intensity: np.ndarray  # [G] intensity of the ground points
+    ground_distance: np.ndarray  # [G] m, BEV distance of each ground point
+    ground_residual: np.ndarray  # [G] m, height of each ground point above the fitted plane
+    returns: int  # points within max_range
+    plane: np.ndarray  # [3] (a, b, c) of the ground plane z = a x + b y + c
+
+
+def fit_ground(points: np.ndarray, mount_height: float, max_range: float) -> np.ndarray:
+    """``(a, b, c)`` of the ground plane ``z = a x + b y + c`` (LiDAR frame) through the
+    points ``[P, >=3]`` within ``max_range``: least squares on the points within
+    ``FIT_BAND`` of ``z = -mount_height``, then ``FIT_ITERATIONS`` refits on those within
+    ``GROUND_BAND`` of the last plane. The flat plane when too few points are near it."""
+    plane = np.array([0.0, 0.0, -mount_height])
+    xyz = np.asarray(points[:, :3], np.float64)
+    xyz = xyz[np.hypot(xyz[:, 0], xyz[:, 1]) <= max_range]
+    band = FIT_BAND
+    for _ in range(FIT_ITERATIONS + 1):
+        near = np.abs(xyz[:, 2] - xyz[:, :2] @ plane[:2] - plane[2]) <= band
+        if near.sum() < 3:
+            break
+        design = np.column_stack([xyz[near, 0], xyz[near, 1], np.ones(int(near.sum()))])
+        plane = np.linalg.lstsq(design, xyz[near, 2], rcond=None)[0]
+        band = GROUND_BAND
+    return plane
+
+
+def frame_stats(frame: dataset.Frame, mount_height: float, field_of_view: float, max_range: float = RANGE_BINS[-1],
+                classes: tuple[str, ...] = ("Car",)) -> FrameStats:
+    """The statistics (module docstring) of ``frame``'s points and its boxes of ``classes``
+    within ``field_of_view`` degrees and ``max_range`` m (BEV)."""
+    points = np.asarray(frame.points, np.float64)
+    distance = np.hypot(points[:, 0], points[:, 1])
+    points = points[(distance <= max_range) & dataset.in_view(points[:, :2], field_of_view)]
+    distance = np.hypot(points[:, 0], points[:, 1])
+    labelled = np.isin(frame.names, classes) & np.all(np.isfinite(frame.boxes), axis=1)
+    cars = np.asarray(frame.boxes[labelled], np.float64)
+    cars = cars[dataset.in_view(cars[:, :2], field_of_view) & (np.hypot(cars[:, 0], cars[:, 1]) <= max_range)]
+    # Every labelled box (any class) is not ground; cars are counted on their own boxes.
+    others = np.asarray(frame.boxes[np.all(np.isfinite(frame.boxes), axis=1)], np.float64)
+    in_car = dataset.points_in_boxes(points, cars)
+    in_any = dataset.points_in_boxes(points, others).any(1)
+    plane = fit_ground(points, mount_height, max_range)
+    residual = points[:, 2] - points[:, :2] @ plane[:2] - plane[2]
+    ground = ~in_any & (np.abs(residual) <= GROUND_BAND)
+    on_car = in_car.any(1)
+    return FrameStats(
+        car_points=in_car.sum(0), car_distance=np.hypot(cars[:, 0], cars[:, 1]),
+        car_intensity=points[on_car, 3], ground_intensity=points[ground, 3],
+        ground_distance=distance[ground], ground_residual=residual[ground], returns=len(points), plane=plane,
+    )
+
+
+def summarize(stats: list[FrameStats]) -> dict:
+    """The statistics of a set of frames: per range bin the cars, their median points and
+    the ground residual's standard deviation; the median intensities of car and ground
+    points and their difference; the ground share (ground points over returns, pooled)."""
+    cat = {f.name: np.concatenate([getattr(s, f.name) for s in stats]) if stats else np.zeros(0)
+           for f in dataclasses.fields(FrameStats) if f.name not in ("returns", "plane")}
+    bins = []
+    for lo, hi in zip(RANGE_BINS[:-1], RANGE_BINS[1:]):
+        car = (cat["car_distance"] >= lo) & (cat["car_distance"] < hi)
+        ground = (cat["ground_distance"] >= lo) & (cat["ground_distance"] < hi)
+        bins.append({
+            "range_m": [lo, hi], "cars": int(car.sum()),
+            "points_per_car_median": float(np.median(cat["car_points"][car])) if car.any() else None,
+            "ground_points": int(ground.sum()),
+            "ground_residual_std_m": float(np.std(cat["ground_residual"][ground])) if ground.sum() > 1 else None,
+        })
+
+    def median(x):
+        return float(np.median(x)) if len(x) else None
+
+    car_i, ground_i = median(cat["car_intensity"]), median(cat["ground_intensity"])
+    returns = sum(s.returns for s in stats)
+    return {
+        "frames": len(stats), "cars": int(len(cat["car_points"])), "by_range": bins,
+        "intensity_car_median": car_i, "intensity_ground_median": ground_i,
+        "intensity_car_minus_ground": None if car_i is None or ground_i is None else car_i - ground_i,
+        "ground_share": len(cat["ground_residual"]) / returns if returns else None,
+    }
+
+
+def format_markdown(summaries: dict[str, dict]) -> str:
+    """Two tables, the sources side by side (``{name: summarize(...)}``): the frame-level
+    figures, and points per car and ground residual by range."""
+    names = list(summaries)
+
+    def cell(value, fmt):
+        return "-" if value is None else format(value, fmt)
+
+    lines = ["| figure | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
+    for key, label, fmt in (("frames", "frames", "d"), ("cars", "cars in view", "d"),
+                            ("ground_share", "ground share of the returns", ".3f"),
+                            ("intensity_car_median", "intensity of car points, median", ".3f"),
+                            ("intensity_ground_median", "intensity of ground points, median", ".3f"),
+                            ("intensity_car_minus_ground", "car minus ground", "+.3f")):
+        lines.append(f"| {label} | " + " | ".join(cell(summaries[n][key], fmt) for n in names) + " |")
+    lines += ["", "| range m | " + " | ".join(f"cars {n} | points per car {n} | ground residual std m {n}"
+                                            for n in names) + " |",
+              "|---|" + "---|---|---|" * len(names)]
+    for i, (lo, hi) in enumerate(zip(RANGE_BINS[:-1], RANGE_BINS[1:])):
+        row = []
+        for n in names:
+            b = summaries[n]["by_range"][i]
+            row += [str(b["cars"]), cell(b["points_per_car_median"], ".0f"), cell(b["ground_residual_std_m"], ".3f")]
+        lines.append(f"| {lo:g}-{hi:g} | " + " | ".join(row) + " |")
+    return "\n".join(lines) + "\n"
