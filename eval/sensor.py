@@ -1,8 +1,8 @@
 """``python -m eval sensor``: the simulated LiDAR against real scans (issue 12, item 3).
 
 Simulates ``--frames`` frames of the default world (``DataConfig().sim``: the scenario
-and the HDL-64E model the detector is trained on, ``--set`` overrides its fields, for
-example ``--set lidar.range_noise_std=0.05``) and reads every frame of each KITTI-layout
+and the HDL-64E model the detector is trained on; ``--lidar FILE`` another sensor, and
+``--set`` overrides any field, for example ``--set lidar.range_noise_std=0.05``) and reads every frame of each KITTI-layout
 directory ``--kitti`` (default ``../shared/data/kitti``; skipped when absent), computes
 ``jaxav.data.sensor_stats`` on each within the camera's field of view, and writes to
 ``--out``: ``sensor.json`` (the summaries), ``sensor.md`` (the tables, also printed)
@@ -14,14 +14,16 @@ a change of the sensor model reports, before and after.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import pathlib
 
 from tqdm import tqdm
 
 from jaxav import files
-from jaxav.config import ConfigError, apply_overrides
+from jaxav.config import ConfigError, apply_overrides, load_config
 from jaxav.data import dataset, kitti, sensor_stats
+from jaxav.sim.lidar import LidarConfig
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 DEFAULT_KITTI = REPO.parent / "shared" / "data" / "kitti"
@@ -36,6 +38,9 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m eval sensor", description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=40, help="simulated frames")
     parser.add_argument("--seed", type=int, default=0, help="simulated frame i is generate.frame_key(seed, i)")
+    parser.add_argument("--lidar", default=None, metavar="FILE",
+                        help="sensor configuration file (LidarConfig, e.g. configs/sim/lidar_hdl64_kitti.py); "
+                             "default: the one the shipped detector was trained on")
     parser.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                         help="override a field of the simulation (generate.GenerateConfig)")
     parser.add_argument("--kitti", action="append", default=None, metavar="DIR",
@@ -53,7 +58,13 @@ def main(argv: list[str] | None = None) -> int:
     if not args.kitti_mount_height > 0.0:
         parser.error(f"--kitti-mount-height {args.kitti_mount_height}: must be positive")
     try:
-        sim = apply_overrides(dataset.DataConfig().sim, args.set)
+        sim = dataset.DataConfig().sim
+        if args.lidar:
+            sensor = load_config(args.lidar)
+            if not isinstance(sensor, LidarConfig):
+                raise ConfigError(f"{args.lidar}: get_config() returned {type(sensor).__name__}, expected LidarConfig")
+            sim = dataclasses.replace(sim, lidar=sensor)
+        sim = apply_overrides(sim, args.set)
     except ConfigError as e:
         parser.error(str(e))
     real = {}  # checked before any work

@@ -58,7 +58,7 @@ SCRIPT = textwrap.dedent("""
                             planner=PlannerConfig(max_iterations=40, max_nodes=800), replan_every=10)
     perceive = make_perceive(loop.perception)
     k_scene, k_episode = jax.random.split(jax.random.key(0))
-    scenarios = jax.vmap(lambda k: sample(k, loop.env.scenario))(jax.random.split(k_scene, 4))
+    scenarios = jax.jit(jax.vmap(lambda k: sample(k, loop.env.scenario)))(jax.random.split(k_scene, 4))
     keys = jax.random.split(k_episode, 4)
     for name, devices in (("mesh", jax.devices()), ("single", jax.devices()[:1])):
         episodes = make_rollout(loop, perceive, devices=devices)(keys, scenarios)

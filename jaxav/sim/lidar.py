@@ -29,10 +29,15 @@ Two casters compute the same hits:
   cross a column the farthest are dropped and ``Scan.overflow`` is set, like the
   overflow flag of a fixed-capacity neighbour list.
 
-Sensor effects, applied after the geometric hit: Gaussian range noise, a return dropout
-whose probability grows quadratically with range, and an intensity
-``reflectivity(material) * |cos(incidence)| * exp(-2 attenuation range)`` plus Gaussian
-noise, clipped to ``[0, 1]``.
+Sensor effects, applied after the geometric hit: Gaussian range noise whose standard
+deviation may grow with range (``range_noise_per_m``), a jitter of each return's
+direction (``angle_noise_std``: the point lands off the surface by about range x angle,
+as beam divergence and encoder jitter place a real return), a return dropout whose
+probability grows quadratically with range, and an intensity
+``reflectivity(material) * |cos(incidence)| ** incidence_exponent * exp(-2 attenuation range)``
+plus Gaussian noise, clipped to ``[0, 1]``. The defaults are the sensor the shipped
+detector was trained on; ``python -m eval sensor`` measures any of them against real
+scans.
 """
 
 from __future__ import annotations
@@ -87,8 +92,9 @@ class CarShape:
 class LidarConfig:
     """Static sensor description (hashable: a jit static argument).
 
-    Presets: ``LidarConfig.hdl64()`` (KITTI's Velodyne HDL-64E) and
-    ``LidarConfig.vlp32()`` (a cheaper 32-channel Velodyne VLP-32C).
+    Presets: ``LidarConfig.hdl64()`` (KITTI's Velodyne HDL-64E), ``hdl64_kitti()`` (its
+    intensities and noise matched to real KITTI scans) and ``LidarConfig.vlp32()`` (a
+    cheaper 32-channel Velodyne VLP-32C).
     """
 
     channels: int = 64  # lasers, one per elevation
@@ -97,7 +103,9 @@ class LidarConfig:
     vertical_angles: tuple[float, ...] = ()  # deg per channel; when given it overrides vertical_fov
     mount_height: float = 1.73  # m above the ground
     max_range: float = 120.0  # m
-    range_noise_std: float = 0.02  # m
+    range_noise_std: float = 0.02  # m, the range noise at range 0
+    range_noise_per_m: float = 0.0  # m per m: the range noise's standard deviation grows by this much with range
+    angle_noise_std: float = 0.0  # rad, jitter of each return's direction (elevation and azimuth): beam divergence
     dropout_near: float = 0.0  # probability of losing a return at range 0
     dropout_far: float = 0.3  # probability at max_range (quadratic in range in between)
     reflectivity_body: float = 0.6  # car paint
@@ -105,6 +113,7 @@ class LidarConfig:
     reflectivity_ground: float = 0.3  # asphalt
     reflectivity_clutter: tuple[float, float, float] = (0.8, 0.5, 0.35)  # barrier, pole, wall (CLUTTER_*)
     attenuation: float = 0.004  # 1/m, atmospheric extinction of the intensity, exp(-2 a r)
+    incidence_exponent: float = 1.0  # intensity ~ |cos incidence| ** this: 1 Lambertian, 0 none (calibrated reflectance)
     intensity_noise_std: float = 0.02
     candidates_per_column: int = 16  # objects resolved per azimuth column by cast_rays
     car: CarShape = CarShape()
@@ -125,6 +134,9 @@ class LidarConfig:
             (self.mount_height > 0.0, "mount_height", "must be positive"),
             (self.max_range > 0.0, "max_range", "must be positive"),
             (self.range_noise_std >= 0.0, "range_noise_std", "must be >= 0"),
+            (self.range_noise_per_m >= 0.0, "range_noise_per_m", "must be >= 0"),
+            (0.0 <= self.angle_noise_std < 0.1, "angle_noise_std", "must lie in [0, 0.1) rad"),
+            (self.incidence_exponent >= 0.0, "incidence_exponent", "must be >= 0"),
             (self.intensity_noise_std >= 0.0, "intensity_noise_std", "must be >= 0"),
             (self.attenuation >= 0.0, "attenuation", "must be >= 0"),
             *((0.0 <= getattr(self, name) <= 1.0, name, "must lie in [0, 1]") for name in probabilities),
@@ -137,6 +149,18 @@ class LidarConfig:
         """KITTI-like Velodyne HDL-64E: 64 channels from +2 to -24.8 deg, 2048 columns,
         120 m, 2 cm range noise."""
         return cls(**{"channels": 64, "columns": 2048, "vertical_fov": (2.0, -24.8), **overrides})
+
+    @classmethod
+    def hdl64_kitti(cls, **overrides) -> LidarConfig:
+        """The HDL-64E with intensities and noise matched to the real KITTI frames of
+        ``../shared`` by ``python -m eval sensor`` (README, "The sensor against real
+        scans"): calibrated-reflectance intensities (a weak incidence dependence,
+        asphalt brighter than car paint and glass), 1.5 mrad of direction jitter and
+        range noise growing 0.5 mm per m. Not the default: the shipped detector was
+        trained on ``hdl64()``."""
+        kitti = {"incidence_exponent": 0.2, "reflectivity_ground": 0.42, "reflectivity_body": 0.06,
+                 "reflectivity_cabin": 0.02, "angle_noise_std": 0.0015, "range_noise_per_m": 0.0005}
+        return cls.hdl64(**{**kitti, **overrides})
 
     @classmethod
     def vlp32(cls, **overrides) -> LidarConfig:
@@ -437,10 +461,18 @@ def scan(key: jax.Array, scenario: Scenario, cfg: LidarConfig, naive: bool = Fal
 
     cos_inc = jnp.where(on_object, hits.cos_incidence, np.abs(np.sin(el))[:, None])
     refl = jnp.where(on_object, objects.reflectivity[hits.object, hits.part], cfg.reflectivity_ground)
+    if cfg.incidence_exponent != 1.0:
+        cos_inc = cos_inc ** cfg.incidence_exponent
     intensity = refl * cos_inc * jnp.exp(-2.0 * cfg.attenuation * rng)
     intensity = jnp.clip(intensity + cfg.intensity_noise_std * jax.random.normal(k_int, shape), 0.0, 1.0)
 
-    noisy = jnp.maximum(rng + cfg.range_noise_std * jax.random.normal(k_noise, shape), 0.0)
+    range_std = cfg.range_noise_std + cfg.range_noise_per_m * rng if cfg.range_noise_per_m else cfg.range_noise_std
+    noisy = jnp.maximum(rng + range_std * jax.random.normal(k_noise, shape), 0.0)
+    if cfg.angle_noise_std > 0.0:  # the return is placed along a jittered direction: an error ~ range x angle
+        d_el, d_az = cfg.angle_noise_std * jax.random.normal(jax.random.fold_in(k_noise, 1), (2,) + shape)
+        el_j = jnp.asarray(el)[:, None] + d_el
+        az_j = jnp.asarray(azimuths(cfg))[None, :] + d_az
+        dirs = jnp.stack([jnp.cos(el_j) * jnp.cos(az_j), jnp.cos(el_j) * jnp.sin(az_j), jnp.sin(el_j)], -1)
     xyz = noisy[..., None] * dirs
     p_drop = cfg.dropout_near + (cfg.dropout_far - cfg.dropout_near) * (rng / cfg.max_range) ** 2
     # Crop returns under the ego's roof inside its footprint (the ego box, open below).

@@ -1,5 +1,6 @@
-"""The closed loop end to end on a few short episodes (surrogate perception with PU-RRT
-and CC-RRT, the detector with PU-RRT; CL-RRT runs in the main job's test), the
+"""The closed loop end to end on a few short episodes (surrogate perception with CC-RRT,
+the detector with PU-RRT; PU-RRT with the surrogate runs in the safety test, CL-RRT in
+the main job's test), the
 tracking controller, the perception plumbing against NumPy, and the Table I metrics on
 hand-made episodes."""
 
@@ -31,7 +32,7 @@ from jaxav.sim.scenario import ScenarioConfig, road_of, sample
 from tests.perception.test_surrogate import BEV_RANGE, _synthetic_frame
 
 SMALL = dict(max_iterations=40, max_nodes=800, max_path_len=128)
-PLANNERS = [dataclasses.replace(load_config(f"configs/planner/{n}.py"), **SMALL) for n in ("pu_rrt", "cc_rrt")]
+PU_RRT, CC_RRT = [dataclasses.replace(load_config(f"configs/planner/{n}.py"), **SMALL) for n in ("pu_rrt", "cc_rrt")]
 ENV = env.EnvConfig(max_steps=20)
 ROAD = road_of(ScenarioConfig())  # 4 lanes of 3.6 m
 
@@ -48,7 +49,8 @@ def surrogate():
     return S.fit([_synthetic_frame(rng) for _ in range(100)], BEV_RANGE)
 
 
-def _check_episodes(ep: cl.Episodes, cfg: cl.ClosedLoopConfig):
+def check_episodes(ep: cl.Episodes, cfg: cl.ClosedLoopConfig):
+    """The invariants of any batch of episodes (also of tests/closed_loop/test_safety.py's)."""
     b, s = ep.executed.shape
     assert s == cfg.num_cycles * cfg.replan_every and ep.ego.shape == (b, s + 1, 4)
     steps = np.asarray(ep.steps)
@@ -62,12 +64,13 @@ def _check_episodes(ep: cl.Episodes, cfg: cl.ClosedLoopConfig):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("planner", PLANNERS, ids=lambda p: p.name)  # CL-RRT: configs/eval/tiny.py in test_main
-def test_surrogate_closed_loop_runs_each_planner(planner, scenes, surrogate):
-    cfg = cl.ClosedLoopConfig(env=ENV, planner=planner, perception=PerceptionConfig(mode="surrogate"))
+def test_surrogate_closed_loop_runs_cc_rrt(scenes, surrogate):
+    """CC-RRT (PU-RRT with the surrogate: tests/closed_loop/test_safety.py; CL-RRT:
+    configs/eval/tiny.py in tests/test_main.py)."""
+    cfg = cl.ClosedLoopConfig(env=ENV, planner=CC_RRT, perception=PerceptionConfig(mode="surrogate"))
     ep = cl.make_rollout(cfg, make_perceive(cfg.perception, surrogate=surrogate))(*scenes)
-    _check_episodes(ep, cfg)
-    summary = M.summarize(ep, planner.p_safe, ENV.dt)
+    check_episodes(ep, cfg)
+    summary = M.summarize(ep, CC_RRT.p_safe, ENV.dt)
     assert 0.0 <= summary["succ_3"]["value"] <= summary["succ_2"]["value"] <= summary["succ_1"]["value"] <= 1.0
 
 
@@ -76,9 +79,9 @@ def test_detector_closed_loop_runs(scenes):
     model_cfg = load_config("configs/detector/tiny.py")
     model = init_model(model_cfg, jax.random.key(0))
     perception = PerceptionConfig(mode="detector", num_samples=2)
-    cfg = cl.ClosedLoopConfig(env=dataclasses.replace(ENV, max_steps=10), planner=PLANNERS[0], perception=perception)
+    cfg = cl.ClosedLoopConfig(env=dataclasses.replace(ENV, max_steps=10), planner=PU_RRT, perception=perception)
     ep = cl.make_rollout(cfg, make_perceive(perception, model=model))(*scenes)
-    _check_episodes(ep, cfg)
+    check_episodes(ep, cfg)
 
 
 def test_tracker_follows_a_straight_path_and_stops_at_the_end_of_a_fallback_path():

@@ -20,6 +20,7 @@ from jaxav.config import load_config
 from jaxav.perception import surrogate as S
 from jaxav.sim import env
 from jaxav.sim.scenario import sample
+from tests.closed_loop.test_rollout import check_episodes
 
 ROOT = pathlib.Path(__file__).parents[2]
 EPISODES = 24
@@ -39,6 +40,7 @@ def test_executed_collision_rate_stays_within_the_bound():
     run = cl.make_rollout(cfg, perceive).local.lower(keys, scenes, risk_bound).compile(
         {"xla_backend_optimization_level": 2})
     ep = run(keys, scenes, risk_bound)
+    check_episodes(ep, cfg)
     savable = np.asarray(ep.savable)
     collided = int(np.sum(np.asarray(ep.collided) & savable))
     low, _ = M.wilson_interval(collided, int(savable.sum()))

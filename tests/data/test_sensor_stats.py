@@ -92,6 +92,7 @@ def test_real_kitti_frames_have_a_ground_plane_at_the_mount_height_and_noise_gro
 
 @pytest.mark.parametrize("argv, message", [(["--frames", "0"], "--frames 0"), (["--fov", "400"], "--fov 400"),
                                            (["--set", "lidar.channels=0"], "channels"),
+                                           (["--lidar", "configs/sim/default.py"], "expected LidarConfig"),
                                            (["--kitti", "/nonexistent"], "--kitti /nonexistent")])
 def test_sensor_command_rejects_bad_input_in_one_line(argv, message, capsys):
     from eval.__main__ import main
@@ -102,10 +103,13 @@ def test_sensor_command_rejects_bad_input_in_one_line(argv, message, capsys):
 
 
 def test_sensor_command_writes_the_tables_and_the_figure(tmp_path, capsys):
+    """With the sensor matched to KITTI: car points darker than the ground, as in real
+    scans (the default sensor has them brighter: README)."""
     from eval.__main__ import main
 
-    assert main(["sensor", "--frames", "2", "--out", str(tmp_path)]) == 0
+    assert main(["sensor", "--frames", "2", "--lidar", "configs/sim/lidar_hdl64_kitti.py", "--out", str(tmp_path)]) == 0
     summaries = json.loads((tmp_path / "sensor.json").read_text())
     assert summaries["simulated"]["frames"] == 2 and summaries["simulated"]["cars"] > 0
+    assert summaries["simulated"]["intensity_car_minus_ground"] < -0.1
     assert (tmp_path / "sensor.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert (tmp_path / "sensor.md").read_text() in capsys.readouterr().out

@@ -62,6 +62,9 @@ def test_config_is_hashable_and_presets_match_the_sensors():
     el = np.rad2deg(lidar.elevations(hdl))
     assert (hdl.channels, hdl.columns, hdl.mount_height) == (64, 2048, 1.73)
     np.testing.assert_allclose([el[0], el[-1]], [2.0, -24.8], atol=1e-4)
+    kitti = LidarConfig.hdl64_kitti()  # the same geometry, other materials and noise
+    assert kitti.num_rays == hdl.num_rays and kitti.vertical_fov == hdl.vertical_fov and kitti != hdl
+    assert kitti.reflectivity_body < kitti.reflectivity_ground  # car paint darker than asphalt, as in real scans
     vlp = LidarConfig.vlp32()
     el = np.rad2deg(lidar.elevations(vlp))
     assert vlp.channels == 32 and el.shape == (32,)
@@ -83,6 +86,9 @@ def test_config_is_hashable_and_presets_match_the_sensors():
         (dict(dropout_far=1.5), "dropout_far"),
         (dict(range_noise_std=-0.1), "range_noise_std"),
         (dict(reflectivity_clutter=(0.5, 0.5)), "reflectivity_clutter"),
+        (dict(range_noise_per_m=-0.01), "range_noise_per_m"),
+        (dict(angle_noise_std=0.2), "angle_noise_std"),
+        (dict(incidence_exponent=-1.0), "incidence_exponent"),
     ],
 )
 def test_bad_config_raises_naming_the_field(kwargs, field):
@@ -272,6 +278,33 @@ def test_noise_and_dropout_perturb_exact_returns():
     residual = np.linalg.norm(noisy.points[kept, :3], axis=-1) - np.linalg.norm(exact.points[kept, :3], axis=-1)
     assert abs(residual.mean()) < 0.01 and 0.04 < residual.std() < 0.06
     assert ((0.0 <= noisy.points[:, 3]) & (noisy.points[:, 3] <= 1.0)).all()
+
+
+def test_range_noise_grows_with_range_and_angle_jitter_lifts_points_off_the_ground_by_range_x_angle():
+    """Against the exact scan of the same rays: the range residual's spread is
+    ``range_noise_std + range_noise_per_m * r`` per channel (r fixed by the elevation), and
+    an angular jitter of std ``a`` moves a ground point's height by about ``r a cos e``."""
+    sc = make_scene()
+    exact = lidar.scan(KEY, sc, GROUND)
+    ranging = lidar.scan(KEY, sc, dataclasses.replace(GROUND, range_noise_std=0.01, range_noise_per_m=0.004))
+    jittered = lidar.scan(KEY, sc, dataclasses.replace(GROUND, angle_noise_std=0.003))
+    for ch, deg in ((2, 10.0), (3, 20.0)):
+        r = GROUND.mount_height / np.sin(np.deg2rad(deg))
+        rays = slice(ch * GROUND.columns, (ch + 1) * GROUND.columns)
+        residual = np.linalg.norm(ranging.points[rays, :3], axis=-1) - np.linalg.norm(exact.points[rays, :3], axis=-1)
+        assert residual.std() == pytest.approx(0.01 + 0.004 * r, rel=0.1)
+        np.testing.assert_allclose(np.linalg.norm(jittered.points[rays, :3], axis=-1), r, rtol=1e-5)  # range kept
+        height = np.asarray(jittered.points[rays, 2]) + GROUND.mount_height
+        assert height.std() == pytest.approx(r * 0.003 * np.cos(np.deg2rad(deg)), rel=0.1)
+
+
+def test_incidence_exponent_flattens_the_intensity_at_grazing_incidence():
+    cfg = dataclasses.replace(GROUND, incidence_exponent=0.25)
+    pts = np.asarray(lidar.scan(KEY, make_scene(), cfg).points).reshape(cfg.channels, cfg.columns, 4)
+    for ch, deg in ((2, 10.0), (3, 20.0)):
+        r = cfg.mount_height / np.sin(np.deg2rad(deg))
+        expected = cfg.reflectivity_ground * np.sin(np.deg2rad(deg)) ** 0.25 * np.exp(-2 * cfg.attenuation * r)
+        np.testing.assert_allclose(pts[ch, :, 3], expected, rtol=1e-5)
 
 
 def test_same_key_same_scan_and_vmap_over_keys_and_scenarios():
