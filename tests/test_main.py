@@ -40,13 +40,16 @@ def test_closed_loop_main_job_writes_the_tables_and_figures_and_resumes(tmp_path
         assert (tmp_path / name).read_bytes()[:8] == PNG
     assert len(list((tmp_path / "chunks").glob("*.npz"))) == 5  # 2 sets x 2 planners + the p_safe run, 1 chunk each
 
-    # Started again on the same folder: every chunk is loaded, nothing is computed, and
-    # the tables are the same (a stopped run computes only the chunks whose file is missing).
+    # Started again on the same folder: every chunk is loaded and nothing is computed (a
+    # stopped run computes only the chunks whose file is missing), a p_safe point at the
+    # planner's own p_safe included: it reads the planner's chunks.
     table = (tmp_path / "table.md").read_text()
     made = []
-    monkeypatch.setattr(rollout.Rollout, "__call__", lambda self, *a: made.append(a))
-    assert main(["--config", "configs/eval/tiny.py", "--out", str(tmp_path)]) == 0
-    assert made == [] and (tmp_path / "table.md").read_text() == table
+    monkeypatch.setattr(rollout.Rollout, "__call__", lambda self, *a, **k: made.append(a))
+    assert main(["--config", "configs/eval/tiny.py", "--set", "p_safe_sweep=(0.9, 0.99)", "--out", str(tmp_path)]) == 0
+    t4 = json.loads((tmp_path / "results.json").read_text())["results"]["t4"]
+    assert made == [] and json.dumps(t4["pu_rrt@0.99"]) == json.dumps(t4["pu_rrt"])
+    assert json.dumps(t4["pu_rrt@0.9"]) == json.dumps(record["results"]["t4"]["pu_rrt@0.9"])
 
     # Killed while writing its last chunk (half a temporary file on the disk, no outputs),
     # and another chunk truncated (a full disk, a copy cut short): run again, it computes

@@ -138,13 +138,16 @@ def _concatenate(episodes: list[rollout.Episodes]) -> rollout.Episodes:
     return jax.tree.map(lambda *xs: np.concatenate(xs), *episodes)
 
 
-def _runs(cfg: EvalConfig) -> list[tuple[str, PlannerConfig, int]]:
-    """``(label, planner, set index)`` of every run: each planner on each set, then the
-    ``p_safe`` sweep of the first planner."""
-    runs = [(p.name, p, i) for i in range(len(cfg.sets)) for p in cfg.planners]
+def _runs(cfg: EvalConfig) -> list[tuple[str, PlannerConfig, int, str]]:
+    """``(label, planner, set index, chunk label)`` of every run: each planner on each
+    set, then the ``p_safe`` sweep of the first planner. The chunk label names the saved
+    chunks: a sweep point at the planner's own p_safe computes exactly the planner's run
+    on that set, so it reads the same chunks instead of computing them again."""
+    runs = [(p.name, p, i, p.name) for i in range(len(cfg.sets)) for p in cfg.planners]
     sweep_set = [s.name for s in cfg.sets].index(cfg.p_safe_set) if cfg.p_safe_set else len(cfg.sets) - 1
     first = cfg.planners[0]
-    runs += [(f"{first.name}@{p}", dataclasses.replace(first, p_safe=p), sweep_set) for p in cfg.p_safe_sweep]
+    runs += [(f"{first.name}@{p}", dataclasses.replace(first, p_safe=p), sweep_set,
+              first.name if p == first.p_safe else f"{first.name}@{p}") for p in cfg.p_safe_sweep]
     return runs
 
 
@@ -186,7 +189,7 @@ def run_sweep(cfg: EvalConfig, model_dir: str | pathlib.Path | None, out: str | 
     drawn: dict[str, rollout.Episodes] = {}  # the first episode of figure_set, per planner
     bar = tqdm(total=len(runs) * cfg.episodes, unit="episode", disable=not progress, desc="closed loop")
     rollouts: dict[PlannerConfig, rollout.Rollout] = {}
-    for label, planner, index in runs:
+    for label, planner, index, chunk_label in runs:
         name = cfg.sets[index].name
         # p_safe is an argument of the rollout: the runs of a p_safe sweep share one compilation.
         shared = dataclasses.replace(planner, p_safe=PlannerConfig.p_safe)
@@ -198,7 +201,7 @@ def run_sweep(cfg: EvalConfig, model_dir: str | pathlib.Path | None, out: str | 
         chunks, wall = [], 0.0
         for c in range(0, cfg.episodes, cfg.chunk):
             part = jax.tree.map(lambda x: x[c:c + cfg.chunk], sets[index])
-            path = out / chunk_path(name, label, c, *part, planner.p_safe, computation)
+            path = out / chunk_path(name, chunk_label, c, *part, planner.p_safe, computation)
             saved = saved_chunk(path, expected, bar.write)
             if saved is not None:
                 ep, extra = saved
