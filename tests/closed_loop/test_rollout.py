@@ -1,8 +1,7 @@
 """The closed loop end to end on a few short episodes (surrogate perception with CC-RRT,
 the detector with PU-RRT; PU-RRT with the surrogate runs in the safety test, CL-RRT in
-the main job's test), the
-tracking controller, the perception plumbing against NumPy, and the Table I metrics on
-hand-made episodes."""
+the main job's test), the tracking controller, the perception plumbing against NumPy,
+and the Table I metrics on hand-made episodes."""
 
 import dataclasses
 
