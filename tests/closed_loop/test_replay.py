@@ -29,15 +29,16 @@ def test_replay_reproduces_the_episode_and_draws_it(tmp_path):
     run = R.replay(cfg, perceive, key, scenario)  # make_episode, as a rollout runs it, then the cycles again
     ep = run.episode
     steps = int(ep.steps)
+    clearance = jax.jit(env.clearance)  # one compilation, not one per operation
     for t in range(steps):  # the replayed traffic gives the recorded clearance (env.clearance) at every step
         now = scenario.replace(ego_state=ep.ego[t + 1], vehicles=scenario.vehicles.replace(boxes=run.vehicles[t + 1]))
-        np.testing.assert_allclose(env.clearance(now), ep.clearance[t], rtol=1e-5, atol=1e-5)
+        np.testing.assert_allclose(clearance(now), ep.clearance[t], rtol=1e-5, atol=1e-5)
     planned = ep.status >= 0
     assert len(run.tree_nodes) == planned.sum() and (run.tree_nodes > 0).all()
     np.testing.assert_array_equal(run.iterations, ep.iterations[planned])  # the same plans, cycle by cycle
-    gif = R.save_animation(tmp_path / "episode.gif", run, scenario, cfg, every=3)
+    gif = R.save_animation(tmp_path / "episode.gif", run, scenario, cfg, every=5)
     with Image.open(gif) as image:
-        assert image.n_frames == len(range(0, steps + 1, 3))
+        assert image.n_frames == len(range(0, steps + 1, 5))
 
     # Tracking errors: per executed step of a cycle with a path, the executed pose against
     # the waypoint at the same time, turned into the waypoint's frame (a rotation: lengths
