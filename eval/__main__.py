@@ -52,9 +52,7 @@ def closed_loop(argv: list[str]) -> int:
     parser.add_argument("--out", default="out/closed_loop", help="folder for the tables and figures")
     args = parser.parse_args(argv)
     try:
-        cfg = apply_overrides(load_config(args.config), args.set)
-        if not isinstance(cfg, sweep.EvalConfig):
-            raise ConfigError(f"{args.config}: get_config() returned {type(cfg).__name__}, expected EvalConfig")
+        cfg = apply_overrides(load_config(args.config, sweep.EvalConfig), args.set)
         start = time.perf_counter()
         results = sweep.run_sweep(cfg, args.model, args.out)
     except (ConfigError, checkpoint.CheckpointError, SurrogateError) as e:

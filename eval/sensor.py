@@ -2,8 +2,9 @@
 
 Simulates ``--frames`` frames of the default world (``DataConfig().sim``: the scenario
 and the HDL-64E model the detector is trained on; ``--lidar FILE`` another sensor, and
-``--set`` overrides any field, for example ``--set lidar.range_noise_std=0.05``) and reads every frame of each KITTI-layout
-directory ``--kitti`` (default ``../shared/data/kitti``; skipped when absent), computes
+``--set`` overrides any field, for example ``--set lidar.range_noise_std=0.05``) and
+reads every frame of each KITTI-layout directory ``--kitti`` (default
+``../shared/data/kitti``; skipped when absent), computes
 ``jaxav.data.sensor_stats`` on each within the camera's field of view, and writes to
 ``--out``: ``sensor.json`` (the summaries), ``sensor.md`` (the tables, also printed)
 and ``sensor.png`` (points per car by distance, intensity by class, ground residual by
@@ -60,10 +61,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         sim = dataset.DataConfig().sim
         if args.lidar:
-            sensor = load_config(args.lidar)
-            if not isinstance(sensor, LidarConfig):
-                raise ConfigError(f"{args.lidar}: get_config() returned {type(sensor).__name__}, expected LidarConfig")
-            sim = dataclasses.replace(sim, lidar=sensor)
+            sim = dataclasses.replace(sim, lidar=load_config(args.lidar, LidarConfig))
         sim = apply_overrides(sim, args.set)
     except ConfigError as e:
         parser.error(str(e))

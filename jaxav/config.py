@@ -31,8 +31,9 @@ def check_fields(cfg: Any, checks: typing.Iterable[tuple[bool, str, str]]) -> No
             raise ConfigError(f"{type(cfg).__name__}.{name}={value!r}: {why}")
 
 
-def load_config(path: str | pathlib.Path) -> Any:
-    """Runs ``get_config()`` of the Python file at ``path``."""
+def load_config(path: str | pathlib.Path, expected: type | None = None) -> Any:
+    """Runs ``get_config()`` of the Python file at ``path``; with ``expected``, a result
+    of another type is a ``ConfigError`` naming the file and both types."""
     path = pathlib.Path(path)
     if not path.is_file():
         raise ConfigError(f"{path}: configuration file not found")
@@ -47,7 +48,10 @@ def load_config(path: str | pathlib.Path) -> Any:
         raise ConfigError(f"{path}: {type(e).__name__}: {e}") from e
     if not callable(getattr(module, "get_config", None)):
         raise ConfigError(f"{path}: defines no get_config() function")
-    return module.get_config()
+    cfg = module.get_config()
+    if expected is not None and not isinstance(cfg, expected):
+        raise ConfigError(f"{path}: get_config() returned {type(cfg).__name__}, expected {expected.__name__}")
+    return cfg
 
 
 def _coerce(value: Any, current: Any, name: str, variadic: Any = None, optional: bool = False) -> Any:

@@ -72,8 +72,8 @@ def frame_stats(frame: dataset.Frame, mount_height: float, field_of_view: float,
     within ``field_of_view`` degrees and ``max_range`` m (BEV)."""
     points = np.asarray(frame.points, np.float64)
     distance = np.hypot(points[:, 0], points[:, 1])
-    points = points[(distance <= max_range) & dataset.in_view(points[:, :2], field_of_view)]
-    distance = np.hypot(points[:, 0], points[:, 1])
+    kept = (distance <= max_range) & dataset.in_view(points[:, :2], field_of_view)
+    points, distance = points[kept], distance[kept]
     labelled = np.isin(frame.names, classes) & np.all(np.isfinite(frame.boxes), axis=1)
     cars = np.asarray(frame.boxes[labelled], np.float64)
     cars = cars[dataset.in_view(cars[:, :2], field_of_view) & (np.hypot(cars[:, 0], cars[:, 1]) <= max_range)]

@@ -189,10 +189,15 @@ def azimuths(cfg: LidarConfig) -> np.ndarray:
     return (-np.pi + 2.0 * np.pi * np.arange(cfg.columns) / cfg.columns).astype(np.float32)
 
 
+def _unit_directions(el, az, xp=np):
+    """Unit vectors ``[..., 3]`` at elevations ``el`` and azimuths ``az`` (broadcast), in
+    NumPy or (``xp=jnp``) JAX."""
+    return xp.stack(xp.broadcast_arrays(xp.cos(el) * xp.cos(az), xp.cos(el) * xp.sin(az), xp.sin(el)), -1)
+
+
 def ray_directions(cfg: LidarConfig) -> np.ndarray:
     """Unit ray directions ``[channels, columns, 3]`` in the LiDAR frame."""
-    el, az = elevations(cfg)[:, None], azimuths(cfg)[None, :]
-    return np.stack(np.broadcast_arrays(np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)), -1)
+    return _unit_directions(elevations(cfg)[:, None], azimuths(cfg)[None, :])
 
 
 @struct.dataclass
@@ -470,9 +475,7 @@ def scan(key: jax.Array, scenario: Scenario, cfg: LidarConfig, naive: bool = Fal
     noisy = jnp.maximum(rng + range_std * jax.random.normal(k_noise, shape), 0.0)
     if cfg.angle_noise_std > 0.0:  # the return is placed along a jittered direction: an error ~ range x angle
         d_el, d_az = cfg.angle_noise_std * jax.random.normal(jax.random.fold_in(k_noise, 1), (2,) + shape)
-        el_j = jnp.asarray(el)[:, None] + d_el
-        az_j = jnp.asarray(azimuths(cfg))[None, :] + d_az
-        dirs = jnp.stack([jnp.cos(el_j) * jnp.cos(az_j), jnp.cos(el_j) * jnp.sin(az_j), jnp.sin(el_j)], -1)
+        dirs = _unit_directions(el[:, None] + d_el, azimuths(cfg)[None, :] + d_az, jnp)
     xyz = noisy[..., None] * dirs
     p_drop = cfg.dropout_near + (cfg.dropout_far - cfg.dropout_near) * (rng / cfg.max_range) ** 2
     # Crop returns under the ego's roof inside its footprint (the ego box, open below).
