@@ -49,6 +49,7 @@ from jaxav.config import check_fields
 from jaxav.datatypes import ObstacleBelief, Road
 from jaxav.planning import risk as risk_lib
 from jaxav.planning.config import PlannerConfig
+from jaxav.planning.prediction import predict
 from jaxav.planning.problem import problem_with_beliefs
 from jaxav.planning.pu_rrt import make_replanner
 from jaxav.planning.steer import tracking_errors
@@ -247,10 +248,11 @@ def fault_of(final: env.EnvState, ego: jax.Array, savable: jax.Array, dt: float)
 def make_judge(belief: ObstacleBelief, judge: PlannerConfig) -> Callable[..., jax.Array]:
     """``risk(ego [4], cov [3, 3], time, half [2]) -> []``: Eq. 22 at an executed pose with pose
     covariance ``cov`` and ego half extents ``half``, ``time`` s after ``belief`` was formed, under ``judge``'s
-    uncertainty model (its kept obstacles and ``S_j``, computed once per belief)."""
+    uncertainty model (its kept obstacles, ``S_j`` and prediction, computed once per belief)."""
     keep, s_j = risk_lib.kept_obstacles(belief, judge), risk_lib.obstacle_covariance(belief, judge)
+    prediction = predict(belief, keep, judge)
     return lambda ego, cov, time, half: risk_lib.checks_with_prediction(ego[:3], cov, time, half, belief, s_j, keep,
-                                                                        judge)[0]
+                                                                        judge, prediction)[0]
 
 
 def episode_keys(key: jax.Array, cfg: ClosedLoopConfig) -> tuple[jax.Array, jax.Array]:

@@ -36,8 +36,9 @@ class ObstacleBelief:
     age: jax.Array  # [K] s since the obstacle was last perceived (0: in the current frame; a remembered belief)
 
     def boxes(self, time: jax.Array | float = 0.0) -> jax.Array:
-        """Nominal BEV boxes ``[K, 7]`` moved with their velocity to ``time`` (z = 0, h = 1)."""
-        centre = self.centre + self.velocity * time
+        """Nominal BEV boxes ``[K, 7]`` moved with their velocity for ``time`` s (``[]``, or
+        ``[K]`` per obstacle; z = 0, h = 1)."""
+        centre = self.centre + self.velocity * jnp.asarray(time)[..., None]
         k = self.yaw.shape[-1]
         zeros, ones = jnp.zeros((k,)), jnp.ones((k,))
         return jnp.stack([centre[:, 0], centre[:, 1], zeros, 2 * self.half_extent[:, 0],

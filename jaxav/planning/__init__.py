@@ -8,7 +8,7 @@ execution loop (Alg. 2). Problems hold arrays only (``Problem``, with ``jaxav.da
 checks one on the host. Figures: ``jaxav.planning.figures`` (imports matplotlib).
 """
 
-from jaxav.planning import risk, stopping
+from jaxav.planning import prediction, risk, stopping
 from jaxav.planning.config import PlannerConfig
 from jaxav.planning.problem import ProblemError, problem_from_scenario, problem_with_beliefs, validate_problem
 from jaxav.planning.pu_rrt import make_batch_planner, make_planner, make_replanner
@@ -17,6 +17,6 @@ from jaxav.planning.types import Path, PlanResult, PlanStats, Problem
 
 __all__ = [
     "Path", "PlanResult", "PlanStats", "PlannerConfig", "Problem", "ProblemError", "Tree", "make_batch_planner",
-    "make_planner", "make_replanner", "problem_from_scenario", "problem_with_beliefs", "risk", "stopping",
+    "make_planner", "make_replanner", "prediction", "problem_from_scenario", "problem_with_beliefs", "risk", "stopping",
     "validate_problem",
 ]

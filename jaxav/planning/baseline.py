@@ -26,7 +26,8 @@ class BaselinePlanner:
     It is the paper's planner: no stop check, constant-velocity prediction without
     growth, per-waypoint chance constraint (``PAPER``, the fields a config must have)."""
 
-    PAPER = {"stop_check": False, "prediction_accel_std": 0.0, "chance_bound": "waypoint"}
+    PAPER = {"stop_check": False, "prediction_accel_std": 0.0, "chance_bound": "waypoint",
+             "prediction_model": "constant_velocity"}
 
     def __init__(self, cfg: PlannerConfig):
         other = {k: getattr(cfg, k) for k, v in self.PAPER.items() if getattr(cfg, k) != v}

@@ -21,9 +21,10 @@ import math
 from jaxav.config import check_fields
 from jaxav.datatypes import Matrix2, Matrix3
 from jaxav.sim.dynamics import VehicleParams
+from jaxav.sim.traffic import TrafficConfig
 
 CHANCE_BOUNDS = ("waypoint", "path")
-
+PREDICTION_MODELS = ("constant_velocity", "idm")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -71,6 +72,10 @@ class PlannerConfig:
     chance_bound: str = "waypoint"  # "waypoint": risk_t < 1 - p_safe per node (Eq. 23); "path": the sum from the root
     prediction_accel_std: float = 0.25  # m/s^2; S_j(t) grows by its square t^4 / 4 along the heading (risk.py) ...
     prediction_horizon: float = 3.0  # s ... up to this time, then stays
+    prediction_model: str = "idm"  # the obstacles' motion (prediction.py): "idm" or "constant_velocity" (the paper's)
+    prediction_traffic: TrafficConfig = TrafficConfig()  # the IDM the "idm" prediction assumes of the others
+    prediction_dt: float = 0.2  # s, step of the tabulated prediction ...
+    prediction_steps: int = 30  # ... and its number of steps (then the last predicted speed is held)
     # Inevitable collision states (stopping.py): every node must be able to stop safely.
     stop_check: bool = True  # each node's stopping manoeuvre is checked like a node (False: the paper's planner)
     stop_decel: float = 4.0  # m/s^2, braking of the stopping manoeuvre
@@ -100,6 +105,9 @@ class PlannerConfig:
             (self.chance_bound in CHANCE_BOUNDS, "chance_bound", f"must be one of {CHANCE_BOUNDS}"),
             (self.prediction_accel_std >= 0.0, "prediction_accel_std", "must not be negative"),
             (self.prediction_horizon > 0.0, "prediction_horizon", "must be positive"),
+            (self.prediction_model in PREDICTION_MODELS, "prediction_model", f"must be one of {PREDICTION_MODELS}"),
+            (self.prediction_dt > 0.0, "prediction_dt", "must be positive"),
+            (self.prediction_steps > 0, "prediction_steps", "must be positive"),
             (self.stop_decel > 0.0, "stop_decel", "must be positive"),
             (self.stop_points > 0, "stop_points", "must be positive"),
             (self.follower_decel > 0.0, "follower_decel", "must be positive"),

@@ -15,6 +15,7 @@ import jax
 import jax.numpy as jnp
 
 from jaxav.geometry import points_in_boxes, wrap_angle
+from jaxav.planning import prediction as prediction_lib
 from jaxav.planning import risk as risk_lib
 from jaxav.planning import tree as tree_lib
 from jaxav.planning.config import PlannerConfig
@@ -126,6 +127,7 @@ def grow_tree(
     obs, half = problem.obstacles, problem.ego_half_extent
     keep = risk_lib.kept_obstacles(obs, cfg)
     obstacle_cov = risk_lib.obstacle_covariance(obs, cfg)
+    prediction = prediction_lib.predict(obs, keep, cfg)
     root, root_cov = problem.ego_state, problem.ego_cov
     root_risk, root_collision = risk_lib.pose_checks(root[:3], root_cov, 0.0, half, obs, obstacle_cov, keep)
     start_ok = (problem.road.contains(root[:3], half) & ~root_collision
@@ -148,7 +150,7 @@ def grow_tree(
         sample = samples[jnp.minimum(it, cfg.max_iterations - 1)]
         slots, active = select_candidates(tree, sample, goal_nodes, cfg)
         branch, connect, evaluated, live = extend(problem, obstacle_cov, keep, tree_lib.start_nodes(tree, slots), sample,
-                                                  active & running, cfg, batch_axis)
+                                                  active & running, cfg, batch_axis, prediction)
         end = tree_lib.end_slots(tree, branch)  # where each connection hangs from
         attached = (branch.length > 0) & (end < cfg.max_nodes)
         connect = connect.replace(length=jnp.where(attached, connect.length, 0))
@@ -254,12 +256,13 @@ def check_path(path: Path, problem: Problem, cfg: PlannerConfig) -> tuple[jax.Ar
     (``steer.node_checks``: road, collision, chance constraint, stop; True on padding)."""
     obs = problem.obstacles
     keep, obstacle_cov = risk_lib.kept_obstacles(obs, cfg), risk_lib.obstacle_covariance(obs, cfg)
+    prediction = prediction_lib.predict(obs, keep, cfg)
     r = jax.vmap(lambda s, c, t: risk_lib.checks_with_prediction(s[:3], c, t, problem.ego_half_extent, obs,
-                                                                 obstacle_cov, keep, cfg)[0])(path.states, path.covs,
-                                                                                             path.time)
+                                                                 obstacle_cov, keep, cfg, prediction)[0])(
+        path.states, path.covs, path.time)
     r = jnp.where(path.valid, r, 0.0)
     spent = jnp.cumsum(r) - r
-    _, ok = jax.vmap(lambda s, c, t, b: node_checks(s, c, t, b, problem, obstacle_cov, keep, cfg))(
+    _, ok = jax.vmap(lambda s, c, t, b: node_checks(s, c, t, b, problem, obstacle_cov, keep, cfg, prediction))(
         path.states, path.covs, path.time, spent)
     return r, ok | ~path.valid
 

@@ -16,9 +16,10 @@ treats the ego heading as known. A node is feasible when ``risk_t < 1 - p_safe``
 (Eq. 23), or with ``PlannerConfig.chance_bound="path"`` when the risk summed from the
 root (a bound on the path's collision probability by Boole: risk allocation) is.
 
-The obstacles move at constant velocity; what that prediction misses (traffic brakes
-and accelerates) enters as a covariance that grows with the horizon along each
-obstacle's heading, ``S_j(t) = S_j + accel_var min(t, T)^4 / 4 u_j u_j^T`` (``t`` from
+The obstacles move as ``prediction.py`` predicts them (``PlannerConfig.prediction_model``:
+IDM behind the vehicles ahead of them, or constant velocity); what the prediction
+misses (drivers brake and accelerate on their own) enters as a covariance that grows
+with the horizon along each obstacle's heading, ``S_j(t) = S_j + accel_var min(t, T)^4 / 4 u_j u_j^T`` (``t`` from
 when the obstacle was last perceived: a remembered belief, ``ObstacleBelief.age``, has
 been predicted for its age already)
 (``prediction_variance``; ``PlannerConfig.prediction_accel_std`` and
@@ -46,6 +47,7 @@ from jax.scipy.special import erf
 from jaxav.datatypes import ObstacleBelief
 from jaxav.geometry import rotation_2d
 from jaxav.planning.config import PlannerConfig
+from jaxav.planning.prediction import Prediction, cv_time
 
 _MIN_VARIANCE = 1e-12  # m^2, keeps the erf argument finite without any uncertainty
 
@@ -72,20 +74,24 @@ def kept_obstacles(obstacles: ObstacleBelief, cfg: PlannerConfig) -> jax.Array:
 def pose_checks(
     pose: jax.Array, pose_cov: jax.Array, time: jax.Array, ego_half: jax.Array, obstacles: ObstacleBelief,
     obstacle_cov: jax.Array, keep: jax.Array, accel_var: float = 0.0, horizon: float = jnp.inf,
+    moved: jax.Array | None = None,
 ) -> tuple[jax.Array, jax.Array]:
     """Risk and collision of the ego at ``pose [3]`` with pose covariance ``[3, 3]`` at
     ``time`` s (``[]``, or ``[K]`` per obstacle), half-extents ``ego_half [2]``, against
-    the kept (``keep [K]``) obstacles moved with their velocity to ``time``, with
+    the kept (``keep [K]``) obstacles moved with their velocity for ``moved`` s (``[]``
+    or ``[K]``, default ``time``: constant velocity; ``prediction.py`` gives the time
+    that covers another prediction's displacement), with
     covariances ``obstacle_cov [K, 2, 2]`` grown along each obstacle's heading by the
     prediction variance ``accel_var min(t, horizon)^4 / 4`` (``prediction_variance``),
     ``t`` counted from when the obstacle was last perceived (``time`` plus its ``age``).
 
     Returns ``risk_t []`` (Eq. 22) and ``collision []`` (the nominal boxes overlap;
     touching counts)."""
+    moved = time if moved is None else moved
     c, s = jnp.cos(pose[2]), jnp.sin(pose[2])
     co, so = jnp.cos(obstacles.yaw), jnp.sin(obstacles.yaw)  # [K]
-    dx = obstacles.centre[:, 0] + obstacles.velocity[:, 0] * time - pose[0]  # [K]
-    dy = obstacles.centre[:, 1] + obstacles.velocity[:, 1] * time - pose[1]
+    dx = obstacles.centre[:, 0] + obstacles.velocity[:, 0] * moved - pose[0]  # [K]
+    dy = obstacles.centre[:, 1] + obstacles.velocity[:, 1] * moved - pose[1]
     cos_rel, sin_rel = jnp.abs(c * co + s * so), jnp.abs(s * co - c * so)  # |u.u_j|, |u.v_j|
     (ea, eb), oa, ob = ego_half, obstacles.half_extent[:, 0], obstacles.half_extent[:, 1]
     # Support margins along the ego's forward and left axes (Eq. 20 numerators, sign-folded).
@@ -109,12 +115,17 @@ def pose_checks(
 
 def checks_with_prediction(
     pose: jax.Array, pose_cov: jax.Array, time: jax.Array, ego_half: jax.Array, obstacles: ObstacleBelief,
-    obstacle_cov: jax.Array, keep: jax.Array, cfg: PlannerConfig,
+    obstacle_cov: jax.Array, keep: jax.Array, cfg: PlannerConfig, prediction: Prediction | None = None,
+    moved: jax.Array | None = None,
 ) -> tuple[jax.Array, jax.Array]:
-    """``pose_checks`` with ``cfg``'s prediction model (``prediction_accel_std``,
-    ``prediction_horizon``): what every node, stop pose and judged pose uses."""
+    """``pose_checks`` with ``cfg``'s prediction model: the obstacles moved by
+    ``prediction`` (``prediction.predict(obstacles, keep, cfg)``; ``None``: constant
+    velocity) to ``time`` unless ``moved`` says otherwise, their covariance grown by
+    ``prediction_accel_std`` up to ``prediction_horizon``: what every node, stop pose
+    and judged pose uses."""
+    moved = cv_time(prediction, time) if moved is None else moved
     return pose_checks(pose, pose_cov, time, ego_half, obstacles, obstacle_cov, keep, cfg.prediction_accel_std**2,
-                       cfg.prediction_horizon)
+                       cfg.prediction_horizon, moved)
 
 
 def chance_ok(risk: jax.Array, spent: jax.Array, bound: jax.Array, cfg: PlannerConfig) -> jax.Array:

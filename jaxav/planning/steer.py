@@ -26,6 +26,7 @@ from jaxav.geometry import wrap_angle
 from jaxav.planning import risk as risk_lib
 from jaxav.planning import stopping
 from jaxav.planning.config import PlannerConfig
+from jaxav.planning.prediction import Prediction, cv_time
 from jaxav.planning.tree import Branch, StartNodes
 from jaxav.planning.types import Problem
 from jaxav.sim import dynamics
@@ -106,7 +107,7 @@ class Lanes:
 
 def node_checks(
     state: jax.Array, cov: jax.Array, time: jax.Array, spent: jax.Array, problem: Problem, obstacle_cov: jax.Array,
-    keep: jax.Array, cfg: PlannerConfig,
+    keep: jax.Array, cfg: PlannerConfig, prediction: Prediction | None = None,
 ) -> tuple[jax.Array, jax.Array]:
     """Risk ``[]`` (Eq. 22) and feasibility ``[]`` of a node at ``state [4]`` with pose
     covariance ``cov [3, 3]``, ``time`` s after the root and ``spent`` risk summed on the
@@ -118,16 +119,18 @@ def node_checks(
     at constant velocity to ``time``: the nearest they can be) are left to the stop
     check, which holds them to braking for a stopping ego from there: the
     responsibility of a following driver, instead of a constant-velocity follower
-    that would forbid any node slower than the traffic behind."""
+    that would forbid any node slower than the traffic behind. The obstacles move as
+    ``prediction`` has them (``prediction.predict``; ``None``: constant velocity)."""
     half = problem.ego_half_extent
     ahead = keep
     if cfg.stop_check:
-        ahead = keep & ~stopping.followers(state[:3], time, half, problem.obstacles)
+        ahead = keep & ~stopping.followers(state[:3], cv_time(prediction, time), half, problem.obstacles)
     r, collision = risk_lib.checks_with_prediction(state[:3], cov, time, half, problem.obstacles, obstacle_cov, ahead,
-                                                   cfg)
+                                                   cfg, prediction)
     ok = problem.road.contains(state[:3], half) & ~collision & risk_lib.chance_ok(r, spent, problem.risk_bound, cfg)
     if cfg.stop_check:
-        stop_risk, stop_free = stopping.stop_checks(state, cov, time, half, problem, obstacle_cov, keep, cfg)
+        stop_risk, stop_free = stopping.stop_checks(state, cov, time, half, problem, obstacle_cov, keep, cfg,
+                                                    prediction)
         ok = ok & stop_free & risk_lib.chance_ok(stop_risk, spent + r, problem.risk_bound, cfg)
     return r, ok
 
@@ -148,7 +151,7 @@ def _facing(state: jax.Array, target: jax.Array, cfg: PlannerConfig) -> jax.Arra
 
 def extend(
     problem: Problem, obstacle_cov: jax.Array, keep: jax.Array, start: StartNodes, sample: jax.Array, active: jax.Array,
-    cfg: PlannerConfig, batch_axis: str | None = None,
+    cfg: PlannerConfig, batch_axis: str | None = None, prediction: Prediction | None = None,
 ) -> tuple[Branch, Branch, jax.Array, jax.Array]:
     """Alg. 1, extension and connection: steers ``M`` lanes from the nodes ``start`` towards
     ``sample [2]`` (lanes with ``active [M]`` False do nothing), then each lane steers
@@ -158,7 +161,8 @@ def extend(
     past the target (heading error above ``max_angle_diff``), the ``max_steps``-th, or,
     towards the sample, within ``reach_radius`` of it (a connection is not stopped near
     the goal: it either enters the goal region or passes it). ``obstacle_cov [K, 2, 2]`` and ``keep
-    [K]`` come from ``risk``; ``batch_axis`` see ``any_in_batch``.
+    [K]`` come from ``risk``, ``prediction`` from ``prediction.predict``; ``batch_axis`` see
+    ``any_in_batch``.
 
     A lane starts its goal connection as soon as its own extension stops, so lanes with
     short extensions fill the steps that long ones need. Returns the extensions, the
@@ -174,7 +178,7 @@ def extend(
         # (trigonometry included) inside every fused consumer.
         nxt, ncov, errors_now = jax.lax.optimization_barrier(
             step_with_covariance(state, cov, target, prev_errors, cfg))
-        r, feasible = node_checks(nxt, ncov, time, spent, problem, obstacle_cov, keep, cfg)
+        r, feasible = node_checks(nxt, ncov, time, spent, problem, obstacle_cov, keep, cfg, prediction)
         feasible = feasible & (depth < cfg.max_path_len)
         at_goal = jnp.sum((nxt[:2] - goal) ** 2) <= problem.goal_radius**2
         errors = tracking_errors(nxt, target)

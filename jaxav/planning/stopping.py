@@ -45,8 +45,10 @@ import jax.numpy as jnp
 
 from jaxav.datatypes import ObstacleBelief, Road
 from jaxav.geometry import wrap_angle
+from jaxav.planning import prediction as prediction_lib
 from jaxav.planning import risk as risk_lib
 from jaxav.planning.config import PlannerConfig
+from jaxav.planning.prediction import Prediction
 from jaxav.planning.types import Problem
 from jaxav.sim.dynamics import clip_control
 
@@ -96,20 +98,21 @@ def stop_poses(state: jax.Array, road: Road, cfg: PlannerConfig) -> tuple[jax.Ar
     return poses, times
 
 
-def followers(pose: jax.Array, time: jax.Array, ego_half: jax.Array, obstacles: ObstacleBelief) -> jax.Array:
-    """``[K]`` bool: obstacles behind the ego at ``pose [3]`` in its lane at ``time`` s
-    (moved with their velocity: centre behind the ego's centre along its heading,
-    lateral offset below the two half widths)."""
+def followers(pose: jax.Array, moved: jax.Array, ego_half: jax.Array, obstacles: ObstacleBelief) -> jax.Array:
+    """``[K]`` bool: obstacles behind the ego at ``pose [3]`` in its lane once moved
+    with their velocity for ``moved`` s (``[]`` or ``[K]``, ``prediction.cv_time``):
+    centre behind the ego's centre along its heading, lateral offset below the two half
+    widths."""
     c, s = jnp.cos(pose[2]), jnp.sin(pose[2])
-    centre = obstacles.centre + obstacles.velocity * time
+    centre = obstacles.centre + obstacles.velocity * jnp.asarray(moved)[..., None]
     dx, dy = centre[:, 0] - pose[0], centre[:, 1] - pose[1]
     return (c * dx + s * dy < 0.0) & (jnp.abs(-s * dx + c * dy) < ego_half[1] + obstacles.half_extent[:, 1])
 
 
-def leaders(pose: jax.Array, time: jax.Array, ego_half: jax.Array, obstacles: ObstacleBelief) -> jax.Array:
-    """``[K]`` bool: obstacles ahead of the ego at ``pose [3]`` in its lane at ``time``
-    s: the followers of the ego turned around."""
-    return followers(pose.at[2].add(jnp.pi), time, ego_half, obstacles)
+def leaders(pose: jax.Array, moved: jax.Array, ego_half: jax.Array, obstacles: ObstacleBelief) -> jax.Array:
+    """``[K]`` bool: obstacles ahead of the ego at ``pose [3]`` in its lane once moved
+    for ``moved`` s: the followers of the ego turned around."""
+    return followers(pose.at[2].add(jnp.pi), moved, ego_half, obstacles)
 
 
 def braking_time(elapsed: jax.Array, speed: jax.Array, decel: float) -> jax.Array:
@@ -122,28 +125,35 @@ def braking_time(elapsed: jax.Array, speed: jax.Array, decel: float) -> jax.Arra
 
 def stop_checks(
     state: jax.Array, cov: jax.Array, time: jax.Array, ego_half: jax.Array, problem: Problem,
-    obstacle_cov: jax.Array, keep: jax.Array, cfg: PlannerConfig,
+    obstacle_cov: jax.Array, keep: jax.Array, cfg: PlannerConfig, prediction: Prediction | None = None,
 ) -> tuple[jax.Array, jax.Array]:
     """The stopping manoeuvre from a node (module docstring): ``risk [stop_points + 1]``
-    (Eq. 22 at each checked pose, the node's covariance ``cov [3, 3]``, obstacles at
-    ``time`` s plus the pose's time, followers braking, and leaders with
-    ``leader_decel``) and ``ok []`` (every pose on the road and free of the nominal
-    boxes)."""
+    (Eq. 22 at each checked pose, the node's covariance ``cov [3, 3]``, obstacles as
+    ``prediction`` has them at ``time`` s plus the pose's time, followers braking from
+    their predicted speed at ``time``, and leaders with ``leader_decel``) and ``ok []``
+    (every pose on the road and free of the nominal boxes)."""
     obs = problem.obstacles
     poses, elapsed = stop_poses(state, problem.road, cfg)
-    behind = followers(state[:3], time, ego_half, obs)
-    ahead = None if cfg.leader_decel is None else leaders(state[:3], time, ego_half, obs)
-    speed = jnp.sqrt(jnp.sum(obs.velocity**2, -1))
+    at_node = prediction_lib.cv_time(prediction, time)
+    behind = followers(state[:3], at_node, ego_half, obs)
+    ahead = None if cfg.leader_decel is None else leaders(state[:3], at_node, ego_half, obs)
+    ratio = prediction_lib.speed_ratio(prediction, time)  # [K] predicted over believed speed at the node
+    speed = ratio * jnp.sqrt(jnp.sum(obs.velocity**2, -1))
 
     def one(pose, dt):
-        # Followers brake (and leaders with leader_decel); the others move on until the
-        # ego is at rest (the rest pose is checked against them once, at the end of the stop).
-        braking_behind = braking_time(dt, speed, cfg.follower_decel)
-        moved = jnp.minimum(dt, elapsed[-2])
+        # Followers brake (and leaders with leader_decel); the others move on as predicted
+        # until the ego is at rest (the rest pose is checked against them once, at the end
+        # of the stop). Moved in time at the believed velocity (prediction.py).
+        def braking(decel):
+            return at_node + ratio * braking_time(dt, speed, decel)
+
+        until = time + jnp.minimum(dt, elapsed[-2])
+        moved, t = prediction_lib.cv_time(prediction, until), until
         if ahead is not None:
-            moved = jnp.where(ahead, braking_time(dt, speed, cfg.leader_decel), moved)
-        t = time + jnp.where(behind, braking_behind, moved)
-        r, collision = risk_lib.checks_with_prediction(pose, cov, t, ego_half, obs, obstacle_cov, keep, cfg)
+            moved, t = jnp.where(ahead, braking(cfg.leader_decel), moved), jnp.where(ahead, time + dt, t)
+        moved, t = jnp.where(behind, braking(cfg.follower_decel), moved), jnp.where(behind, time + dt, t)
+        r, collision = risk_lib.checks_with_prediction(pose, cov, t, ego_half, obs, obstacle_cov, keep, cfg,
+                                                       moved=moved)
         return r, ~collision & problem.road.contains(pose, ego_half)
 
     r, ok = jax.vmap(one)(poses, elapsed)

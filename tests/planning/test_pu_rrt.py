@@ -20,6 +20,7 @@ from jaxav.planning import (
     make_batch_planner,
     make_planner,
     make_replanner,
+    prediction,
     risk,
     stopping,
     validate_problem,
@@ -51,14 +52,16 @@ def waypoint_checks(problem, path, cfg):
     feasibility. One compilation per configuration, whatever the path's length."""
     keep = risk.kept_obstacles(problem.obstacles, cfg)
     s_j = risk.obstacle_covariance(problem.obstacles, cfg)
+    predicted = prediction.predict(problem.obstacles, keep, cfg)
     half = problem.ego_half_extent
 
     def one(state, cov, time):
-        r, hit = risk.checks_with_prediction(state[:3], cov, time, half, problem.obstacles, s_j, keep, cfg)
+        r, hit = risk.checks_with_prediction(state[:3], cov, time, half, problem.obstacles, s_j, keep, cfg, predicted)
         ego = jnp.concatenate([state[:2], jnp.zeros(1), 2 * half, jnp.ones(1), state[2:3]])
-        overlap = jax.vmap(lambda b: bev_boxes_overlap(ego, b))(problem.obstacles.boxes(time)) & keep
-        stop_r, stop_ok = (stopping.stop_checks(state, cov, time, half, problem, s_j, keep, cfg) if cfg.stop_check
-                           else (jnp.zeros(()), jnp.ones((), bool)))
+        boxes = problem.obstacles.boxes(prediction.cv_time(predicted, time))
+        overlap = jax.vmap(lambda b: bev_boxes_overlap(ego, b))(boxes) & keep
+        stop_r, stop_ok = (stopping.stop_checks(state, cov, time, half, problem, s_j, keep, cfg, predicted)
+                           if cfg.stop_check else (jnp.zeros(()), jnp.ones((), bool)))
         return {"risk": r, "hit": hit, "road": problem.road.contains(state[:3], half), "overlap": overlap.any(),
                 "stop_risk": stop_r, "stop_ok": stop_ok}
 
