@@ -21,15 +21,16 @@ heading. It is used twice, with one control law:
 
 What the check assumes of the others (the responsibility rule of a car ahead): a
 vehicle behind the ego in its lane at the node (centre behind the ego's, lateral
-overlap) brakes with ``follower_decel`` from the node's time on, as a following driver
-must when the car ahead stops; with ``leader_decel`` a vehicle ahead in the ego's lane
-brakes with it from the node's time on (the gap a follower must keep, as in RSS's
-safe longitudinal distance without the response time: the check of every node of a
-path covers a leader that starts braking at any of them); every other vehicle keeps
-its velocity. Without the followers' braking no stop is ever safe in traffic (a
-follower at constant velocity runs into any car that stops), which is why the
-planner's ordinary node check, which does predict followers at constant velocity, is
-not applied to the stop.
+overlap) brakes with ``follower_decel`` from its predicted position and speed at the
+node's time on, as a following driver must when the car ahead stops; with
+``leader_decel`` a vehicle ahead in the ego's lane brakes with it from the node's time
+on (the gap a follower must keep, as in RSS's safe longitudinal distance without the
+response time: the check of every node of a path covers a leader that starts braking
+at any of them); every other vehicle moves as ``prediction.py`` predicts it (IDM
+behind the vehicles ahead of it, or constant velocity), which never brakes for the
+ego. Without the followers' braking no stop is ever safe in traffic (a follower that
+does not react runs into any car that stops), which is why the planner's ordinary
+node check, whose followers do not react to the ego, is not applied to the stop.
 
 Resolution: the stop is checked at ``stop_points`` poses and its rest pose, not
 continuously. A braking follower's gap to the stopping ego only shrinks, so the rest
