@@ -53,7 +53,7 @@ from jaxav.planning.prediction import predict
 from jaxav.planning.problem import problem_with_beliefs
 from jaxav.planning.pu_rrt import make_replanner
 from jaxav.planning.steer import tracking_errors
-from jaxav.planning.stopping import stop_control
+from jaxav.planning.stopping import choose_stop_lane, stop_control
 from jaxav.planning.types import Path, PlanResult, Problem
 from jaxav.sim import dynamics, env, escape
 from jaxav.sim.escape import EscapeConfig
@@ -153,7 +153,7 @@ def load_episodes(path: str | os.PathLike) -> tuple[Episodes, dict[str, float]]:
     return Episodes(**fields, beliefs=belief), extra
 
 
-def track(ego: jax.Array, path: Path, stop_at_end: jax.Array, prev_errors: jax.Array, road: Road,
+def track(ego: jax.Array, path: Path, stop_at_end: jax.Array, prev_errors: jax.Array, stop_lane: jax.Array,
           cfg: ClosedLoopConfig) -> tuple[jax.Array, jax.Array]:
     """The tracking controller: control ``[2]`` and tracking errors ``[2]`` that follow
     the reference ``path`` from the true state ``ego [4]``. Steering: the PD law of the
@@ -165,10 +165,11 @@ def track(ego: jax.Array, path: Path, stop_at_end: jax.Array, prev_errors: jax.A
     deceleration of ``stopping_decel`` (the paper's planner; a planner with
     ``stop_check`` may drive on, see ``make_episode``). Without a path, and past the last
     waypoint of one, it drives the planner's stopping manoeuvre
-    (``stopping.stop_control``: braking towards the centre of the lane on ``road`` that
-    holds the ego, at ``stop_decel``), the one every node of a ``stop_check`` planner's
-    tree was checked to be able to execute safely (at the planner's own, gentler
-    ``stop_decel``). ``prev_errors`` are the errors of the previous step
+    (``stopping.stop_control``: braking towards the centre line ``y = stop_lane``, held
+    for the cycle, at ``stop_decel``; ``stopping.choose_stop_lane`` picks it), the one
+    every node of a ``stop_check`` planner's tree was checked to be able to execute
+    safely (at the planner's own, gentler ``stop_decel``). ``prev_errors`` are the
+    errors of the previous step
     (the D term); pass this step's own on a first step."""
     p = cfg.planner
     last = jnp.maximum(path.length - 1, 0)
@@ -186,7 +187,7 @@ def track(ego: jax.Array, path: Path, stop_at_end: jax.Array, prev_errors: jax.A
     rate = geometry.wrap_angle(errors[0] - prev_errors[0]) / p.dt
     steer = p.kp_heading * errors[0] + p.kd_heading * rate
     control = dynamics.clip_control(jnp.stack([p.speed_gain * (v_ref - ego[3]), steer]), p.vehicle)
-    stop = stop_control(ego, road, p, cfg.stop_decel)
+    stop = stop_control(ego, stop_lane, p, cfg.stop_decel)
     return jnp.where((path.length > 0) & (nearest < last), control, stop), errors
 
 
@@ -280,6 +281,17 @@ def cycle_problem(scenario: Scenario, belief: ObstacleBelief, risk_bound: jax.Ar
     return problem.replace(risk_bound=risk_bound, goal_radius=jnp.asarray(cfg.aim_radius, jnp.float32))
 
 
+def stop_lane_of(problem: Problem, path: Path, cfg: ClosedLoopConfig) -> jax.Array:
+    """``[]`` m: the centre line the stopping manoeuvre of a cycle returns to
+    (``stopping.choose_stop_lane``), from where the stop would start: the last waypoint
+    of ``path`` (its state, covariance and time), or the ego now without a path."""
+    last = jnp.maximum(path.length - 1, 0)
+    has_path = path.length > 0
+    state = jnp.where(has_path, path.states[last], problem.ego_state)
+    cov = jnp.where(has_path, path.covs[last], problem.ego_cov)
+    return choose_stop_lane(state, cov, jnp.where(has_path, path.time[last], 0.0), problem, cfg.planner)
+
+
 def make_episode(cfg: ClosedLoopConfig, perceive: Perceive) -> Callable[[jax.Array, Scenario, jax.Array], Episodes]:
     """``episode(key, scenario, risk_bound) -> Episodes``: one episode from ``scenario``
     (module docstring), its motion noise, perception and planning keyed by ``key``,
@@ -289,13 +301,14 @@ def make_episode(cfg: ClosedLoopConfig, perceive: Perceive) -> Callable[[jax.Arr
     replan = make_replanner(cfg.planner)
     steps = cfg.replan_every
 
-    def execute(state: env.EnvState, path: Path, stop_at_end: jax.Array, belief: ObstacleBelief):
+    def execute(state: env.EnvState, path: Path, stop_at_end: jax.Array, belief: ObstacleBelief,
+                stop_lane: jax.Array):
         half = 0.5 * state.scenario.ego_size[:2]
         judged_risk = make_judge(belief, cfg.judge)
 
         def one(carry, k):
             state, errors = carry
-            control, errors = track(state.scenario.ego_state, path, stop_at_end, errors, state.scenario.road, cfg)
+            control, errors = track(state.scenario.ego_state, path, stop_at_end, errors, stop_lane, cfg)
             nxt = env.step(state, control, cfg.env)
             ego = nxt.scenario.ego_state
             cov = jnp.where(path.length > 0, path.covs[path.nearest(ego[:2])],
@@ -304,7 +317,7 @@ def make_episode(cfg: ClosedLoopConfig, perceive: Perceive) -> Callable[[jax.Arr
             row = (ego, ~state.done, jnp.where(state.done, 0.0, r), nxt.clearance)
             return (nxt, errors), row
 
-        errors = track(state.scenario.ego_state, path, stop_at_end, jnp.zeros(2), state.scenario.road, cfg)[1]  # no D kick
+        errors = track(state.scenario.ego_state, path, stop_at_end, jnp.zeros(2), stop_lane, cfg)[1]  # no D kick
         (state, _), rows = jax.lax.scan(one, (state, errors), jnp.arange(steps))
         return state, rows
 
@@ -320,7 +333,7 @@ def make_episode(cfg: ClosedLoopConfig, perceive: Perceive) -> Callable[[jax.Arr
             # A path that misses the goal is driven at its planned speeds when every node of it
             # can stop safely (stop_check), else brought to rest at its end.
             stop_at_end = (result.status != PlanResult.REACHED) & (not cfg.planner.stop_check)
-            state, rows = execute(state, result.path, stop_at_end, belief)
+            state, rows = execute(state, result.path, stop_at_end, belief, stop_lane_of(problem, result.path, cfg))
             info = (result.status, result.reused_previous, result.stats.iterations)
             return state, result.path, rows, info, belief
 

@@ -113,7 +113,7 @@ def node_checks(
     covariance ``cov [3, 3]``, ``time`` s after the root and ``spent`` risk summed on the
     path before it: on the road, free of the nominal boxes, within the chance
     constraint (``risk.chance_ok``), and, with ``stop_check``, able to stop safely
-    (``stopping.stop_checks``: its stopping manoeuvre passes the same tests).
+    (``stopping.stop_checks``: one of its two stopping manoeuvres passes the same tests).
 
     With ``stop_check`` the vehicles behind the node in its lane (``stopping.followers``,
     at constant velocity to ``time``: the nearest they can be) are left to the stop
@@ -131,7 +131,7 @@ def node_checks(
     if cfg.stop_check:
         stop_risk, stop_free = stopping.stop_checks(state, cov, time, half, problem, obstacle_cov, keep, cfg,
                                                     prediction)
-        ok = ok & stop_free & risk_lib.chance_ok(stop_risk, spent + r, problem.risk_bound, cfg)
+        ok = ok & jnp.any(stopping.stop_ok(stop_risk, stop_free, spent + r, problem.risk_bound, cfg))
     return r, ok
 
 

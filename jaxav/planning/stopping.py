@@ -1,23 +1,32 @@
 """The stopping manoeuvre and the inevitable-collision-state check built on it.
 
 A car that can always stop safely never has to drive on into a collision. The
-stopping manoeuvre brakes at ``stop_decel`` while steering towards the centre line of
-the lane its centre is in (``stop_control``), so a stop that starts mid-lane-change
-turns back into one lane instead of ending across the lane line along a slanted
-heading. It is used twice, with one control law:
+stopping manoeuvre brakes at ``stop_decel`` while steering towards one lane's centre
+line, held for the whole stop (``stop_control``), so a stop that starts
+mid-lane-change turns back into one lane instead of ending across the lane line along
+a slanted heading. The lane is one of two (``stop_lanes``): the lane holding the ego's
+centre, or the lane across the nearer lane line. Mid-lane-change the second is the
+lane the ego came from: a stop whose centre has just crossed into a lane with a slow
+or stopped car close ahead can turn back instead of braking into it (re-choosing the
+lane of the centre at every step, as this law did before, turned such stops into that
+car at 9 m/s). It is used twice, with one rule:
 
 1. **The planner's check** (``stop_checks``, in ``steer.extend`` for every node, as
-   CL-RRT proper does): from a node's state the manoeuvre is integrated in
-   ``stop_points`` equal time steps to rest (``SUBSTEPS`` midpoint-rule steps each:
-   speed falls linearly, so the distance ``v^2 / (2 a)`` is exact) and each pose, and the rest pose once more
-   ``REST_WAIT`` s later against the braking followers, is checked like a node (road, exact collision, chance constraint with the
-   node's own covariance and the obstacles predicted to that time). A node whose stop
-   fails is infeasible: the tree holds only states from which the car can stop.
-2. **The closed loop's fallback** (``jaxav.closed_loop.rollout.track``): a cycle
-   without a path executes the same law at every step, braking harder than the check
-   assumed (``ClosedLoopConfig.stop_decel``, the vehicle's full 6 m/s^2 against the
-   planner's 4): the margin for what the check does not see (perception that changed
-   since the node was planned, the tracker's lag).
+   CL-RRT proper does): from a node's state the manoeuvre towards each of the two
+   lanes is integrated in ``stop_points`` equal time steps to rest (``SUBSTEPS``
+   midpoint-rule steps each: speed falls linearly, so the distance ``v^2 / (2 a)`` is
+   exact) and each pose, and the rest pose once more ``REST_WAIT`` s later against the
+   braking followers, is checked like a node (road, exact collision, chance constraint
+   with the node's own covariance and the obstacles predicted to that time). A node
+   none of whose two stops passes is infeasible: the tree holds only states from which
+   the car can stop.
+2. **The closed loop's fallback** (``jaxav.closed_loop.rollout.track``): where a path
+   ends, or in a cycle without one, the closed loop drives the same law towards the
+   lane ``choose_stop_lane`` picks by the same test (from the path's last state, or
+   from the state now), braking harder than the check assumed
+   (``ClosedLoopConfig.stop_decel``, the vehicle's full 6 m/s^2 against the planner's
+   4): the margin for what the check does not see (perception that changed since the
+   node was planned, the tracker's lag).
 
 What the check assumes of the others (the responsibility rule of a car ahead): a
 vehicle behind the ego in its lane at the node (centre behind the ego's, lateral
@@ -58,33 +67,43 @@ MIN_PREVIEW = 5.0  # m, shortest look-ahead of the lane-centre heading
 SUBSTEPS = 4  # integration steps between two checked poses
 
 
-def lane_centre_heading(state: jax.Array, road: Road, cfg: PlannerConfig) -> jax.Array:
-    """``[]`` rad: the heading towards the centre line of the lane holding ``state``'s
-    centre, ``stop_preview`` s (at least ``MIN_PREVIEW`` m) ahead along the road."""
+def stop_lanes(state: jax.Array, road: Road) -> jax.Array:
+    """``[2]`` m: the centre lines a stop from ``state [4]`` may return to, the ``y`` of the
+    lane holding the ego's centre first, then of the lane across the nearer lane line
+    (the same lane again where that line is the road's edge)."""
     lane = jnp.clip(jnp.floor(state[1] / road.lane_width), 0, road.num_lanes - 1)
+    across = jnp.where(state[1] - road.lane_center(lane) >= 0.0, lane + 1, lane - 1)
+    return road.lane_center(jnp.stack([lane, jnp.clip(across, 0, road.num_lanes - 1)]))
+
+
+def lane_centre_heading(state: jax.Array, lane_y: jax.Array, cfg: PlannerConfig) -> jax.Array:
+    """``[]`` rad: the heading from ``state`` towards the centre line at ``y = lane_y``,
+    ``stop_preview`` s (at least ``MIN_PREVIEW`` m) ahead along the road."""
     lookahead = jnp.maximum(state[3] * cfg.stop_preview, MIN_PREVIEW)
-    return jnp.arctan2(road.lane_center(lane) - state[1], lookahead)
+    return jnp.arctan2(lane_y - state[1], lookahead)
 
 
-def stop_control(state: jax.Array, road: Road, cfg: PlannerConfig, decel: float | None = None) -> jax.Array:
-    """``[2]`` control of the stopping manoeuvre at ``state [4]``: deceleration ``decel``
+def stop_control(state: jax.Array, lane_y: jax.Array, cfg: PlannerConfig, decel: float | None = None) -> jax.Array:
+    """``[2]`` control of the stopping manoeuvre at ``state [4]`` towards the centre line
+    ``lane_y`` (held for the whole stop, ``stop_lanes``): deceleration ``decel``
     (default ``stop_decel``, what the check assumes) and the steering angle
     ``stop_gain`` times the heading error to ``lane_centre_heading``."""
-    steer = cfg.stop_gain * wrap_angle(lane_centre_heading(state, road, cfg) - state[2])
+    steer = cfg.stop_gain * wrap_angle(lane_centre_heading(state, lane_y, cfg) - state[2])
     decel = cfg.stop_decel if decel is None else decel
     return clip_control(jnp.stack([-jnp.asarray(decel, jnp.float32), steer]), cfg.vehicle)
 
 
-def stop_poses(state: jax.Array, road: Road, cfg: PlannerConfig) -> tuple[jax.Array, jax.Array]:
-    """Poses ``[stop_points + 1, 3]`` of the stopping manoeuvre from ``state [4]`` and their
-    times ``[stop_points + 1]`` s after it starts: the manoeuvre to rest in
-    ``stop_points * SUBSTEPS`` equal steps (midpoint rule in speed and heading), a pose
-    every ``SUBSTEPS`` steps, then the rest pose ``REST_WAIT`` s later."""
+def stop_poses(state: jax.Array, lane_y: jax.Array, cfg: PlannerConfig) -> tuple[jax.Array, jax.Array]:
+    """Poses ``[stop_points + 1, 3]`` of the stopping manoeuvre from ``state [4]`` towards
+    the centre line ``lane_y`` and their times ``[stop_points + 1]`` s after it starts:
+    the manoeuvre to rest in ``stop_points * SUBSTEPS`` equal steps (midpoint rule in
+    speed and heading), a pose every ``SUBSTEPS`` steps, then the rest pose ``REST_WAIT``
+    s later."""
     n = cfg.stop_points
     h = state[3] / (cfg.stop_decel * n * SUBSTEPS)  # s per step; 0 at rest
 
     def step(s, _):
-        steer = stop_control(s, road, cfg)[1]
+        steer = stop_control(s, lane_y, cfg)[1]
         v_mid = s[3] - 0.5 * cfg.stop_decel * h
         yaw_rate = v_mid / cfg.vehicle.wheelbase * jnp.tan(steer)
         yaw_mid = s[2] + 0.5 * yaw_rate * h
@@ -128,34 +147,63 @@ def stop_checks(
     state: jax.Array, cov: jax.Array, time: jax.Array, ego_half: jax.Array, problem: Problem,
     obstacle_cov: jax.Array, keep: jax.Array, cfg: PlannerConfig, prediction: Prediction | None = None,
 ) -> tuple[jax.Array, jax.Array]:
-    """The stopping manoeuvre from a node (module docstring): ``risk [stop_points + 1]``
-    (Eq. 22 at each checked pose, the node's covariance ``cov [3, 3]``, obstacles as
-    ``prediction`` has them at ``time`` s plus the pose's time, followers braking from
-    their predicted speed at ``time``, and leaders with ``leader_decel``) and ``ok []``
-    (every pose on the road and free of the nominal boxes)."""
+    """The stopping manoeuvres from a node towards each of its two ``stop_lanes``
+    (module docstring): ``risk [2, stop_points + 1]`` (Eq. 22 at each checked pose, the
+    node's covariance ``cov [3, 3]``, obstacles as ``prediction`` has them at ``time`` s
+    plus the pose's time, followers braking from their predicted speed at ``time``, and
+    leaders with ``leader_decel``) and ``ok [2]`` (every pose on the road and free of the
+    nominal boxes). ``stop_ok`` says which of the two the node can take."""
     obs = problem.obstacles
-    poses, elapsed = stop_poses(state, problem.road, cfg)
     at_node = prediction_lib.cv_time(prediction, time)
     behind = followers(state[:3], at_node, ego_half, obs)
     ahead = None if cfg.leader_decel is None else leaders(state[:3], at_node, ego_half, obs)
     ratio = prediction_lib.speed_ratio(prediction, time)  # [K] predicted over believed speed at the node
     speed = ratio * jnp.sqrt(jnp.sum(obs.velocity**2, -1))
 
-    def one(pose, dt):
-        # Followers brake (and leaders with leader_decel); the others move on as predicted
-        # until the ego is at rest (the rest pose is checked against them once, at the end
-        # of the stop). Moved in time at the believed velocity (prediction.py).
-        def braking(decel):
-            return at_node + ratio * braking_time(dt, speed, decel)
+    def towards(lane_y):
+        poses, elapsed = stop_poses(state, lane_y, cfg)
 
-        until = time + jnp.minimum(dt, elapsed[-2])
-        moved, t = prediction_lib.cv_time(prediction, until), until
-        if ahead is not None:
-            moved, t = jnp.where(ahead, braking(cfg.leader_decel), moved), jnp.where(ahead, time + dt, t)
-        moved, t = jnp.where(behind, braking(cfg.follower_decel), moved), jnp.where(behind, time + dt, t)
-        r, collision = risk_lib.checks_with_prediction(pose, cov, t, ego_half, obs, obstacle_cov, keep, cfg,
-                                                       moved=moved)
-        return r, ~collision & problem.road.contains(pose, ego_half)
+        def one(pose, dt):
+            # Followers brake (and leaders with leader_decel); the others move on as predicted
+            # until the ego is at rest (the rest pose is checked against them once, at the end
+            # of the stop). Moved in time at the believed velocity (prediction.py).
+            def braking(decel):
+                return at_node + ratio * braking_time(dt, speed, decel)
 
-    r, ok = jax.vmap(one)(poses, elapsed)
-    return r, jnp.all(ok)
+            until = time + jnp.minimum(dt, elapsed[-2])
+            moved, t = prediction_lib.cv_time(prediction, until), until
+            if ahead is not None:
+                moved, t = jnp.where(ahead, braking(cfg.leader_decel), moved), jnp.where(ahead, time + dt, t)
+            moved, t = jnp.where(behind, braking(cfg.follower_decel), moved), jnp.where(behind, time + dt, t)
+            r, collision = risk_lib.checks_with_prediction(pose, cov, t, ego_half, obs, obstacle_cov, keep, cfg,
+                                                           moved=moved)
+            return r, ~collision & problem.road.contains(pose, ego_half)
+
+        r, ok = jax.vmap(one)(poses, elapsed)
+        return r, jnp.all(ok)
+
+    return jax.vmap(towards)(stop_lanes(state, problem.road))
+
+
+def stop_ok(risk: jax.Array, free: jax.Array, spent: jax.Array, bound: jax.Array, cfg: PlannerConfig) -> jax.Array:
+    """``[2]`` bool: which of a node's two stops (``stop_checks``' ``risk [2, n]`` and
+    ``free [2]``) are free and within the chance constraint after ``spent``."""
+    return free & jax.vmap(lambda r: risk_lib.chance_ok(r, spent, bound, cfg))(risk)
+
+
+def choose_stop_lane(state: jax.Array, cov: jax.Array, time: jax.Array, problem: Problem,
+                     cfg: PlannerConfig) -> jax.Array:
+    """``[]`` m: the centre line a stop from ``state [4]`` (pose covariance ``cov``,
+    ``time`` s after ``problem``'s beliefs) returns to: the first of its ``stop_lanes``
+    whose stop passes ``stop_checks`` and the chance constraint, else the one whose
+    stop is free of the nominal boxes with the lower largest risk. What the closed loop
+    drives when a path ends or there is none (``jaxav.closed_loop.rollout.track``),
+    by the rule every node of the tree was checked with."""
+    obs = problem.obstacles
+    keep, obstacle_cov = risk_lib.kept_obstacles(obs, cfg), risk_lib.obstacle_covariance(obs, cfg)
+    prediction = prediction_lib.predict(obs, keep, cfg)
+    risk, free = stop_checks(state, cov, time, problem.ego_half_extent, problem, obstacle_cov, keep, cfg, prediction)
+    ok = stop_ok(risk, free, jnp.asarray(0.0), problem.risk_bound, cfg)
+    worst = jnp.where(free, jnp.max(risk, -1), jnp.inf)
+    choice = jnp.where(jnp.any(ok), jnp.argmax(ok), jnp.argmin(worst))
+    return stop_lanes(state, problem.road)[choice]

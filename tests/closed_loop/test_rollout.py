@@ -91,9 +91,9 @@ def test_tracker_follows_a_straight_path_and_stops_at_the_end_of_a_fallback_path
     path = path.replace(states=path.states.at[:n].set(states), valid=jnp.arange(path.valid.shape[0]) < n)
     ego = jnp.array([0.0, 5.0, 0.05, 8.0])  # 0.4 m to the right, yawed a little
     for stop in (False, True):
-        x, errors, xs = ego, cl.track(ego, path, jnp.asarray(stop), jnp.zeros(2), ROAD, cfg)[1], []
+        x, errors, xs = ego, cl.track(ego, path, jnp.asarray(stop), jnp.zeros(2), ROAD.lane_center(1), cfg)[1], []
         for _ in range(60):
-            u, errors = cl.track(x, path, jnp.asarray(stop), errors, ROAD, cfg)
+            u, errors = cl.track(x, path, jnp.asarray(stop), errors, ROAD.lane_center(1), cfg)
             x = env.dynamics.step(x, u, 0.1, cfg.planner.vehicle)
             xs.append(np.asarray(x))
         xs = np.array(xs)

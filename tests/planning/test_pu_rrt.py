@@ -48,8 +48,8 @@ def plan():
 def waypoint_checks(problem, path, cfg):
     """Per waypoint of the whole padded path ``[P]``, recomputed independently of the
     tree: the chance value, a collision with a kept box, the road test, a SAT overlap of
-    the nominal boxes at the waypoint's time, and (``stop_check``) the stop's risk and
-    feasibility. One compilation per configuration, whatever the path's length."""
+    the nominal boxes at the waypoint's time, and (``stop_check``) the largest risk and the
+    feasibility of the stops to its two lanes. One compilation per configuration, whatever the path's length."""
     keep = risk.kept_obstacles(problem.obstacles, cfg)
     s_j = risk.obstacle_covariance(problem.obstacles, cfg)
     predicted = prediction.predict(problem.obstacles, keep, cfg)
@@ -61,9 +61,9 @@ def waypoint_checks(problem, path, cfg):
         boxes = problem.obstacles.boxes(prediction.cv_time(predicted, time))
         overlap = jax.vmap(lambda b: bev_boxes_overlap(ego, b))(boxes) & keep
         stop_r, stop_ok = (stopping.stop_checks(state, cov, time, half, problem, s_j, keep, cfg, predicted)
-                           if cfg.stop_check else (jnp.zeros(()), jnp.ones((), bool)))
+                           if cfg.stop_check else (jnp.zeros((2, 1)), jnp.ones(2, bool)))
         return {"risk": r, "hit": hit, "road": problem.road.contains(state[:3], half), "overlap": overlap.any(),
-                "stop_risk": stop_r, "stop_ok": stop_ok}
+                "stop_risk": stop_r.max(-1), "stop_ok": stop_ok}  # [2] each: the stops to the two lanes
 
     return jax.vmap(one)(path.states, path.covs, path.time)
 
@@ -84,10 +84,9 @@ def assert_path_is_safe(problem, result, cfg, chance=True):
     np.testing.assert_allclose(checks["risk"], path.risk[:n], rtol=1e-4, atol=1e-6)
     np.testing.assert_allclose(np.diff(path.time[:n]), cfg.dt, atol=1e-4)  # one node per step, none repeated
     np.testing.assert_allclose(path.states[0], np.asarray(problem.ego_state))
-    if cfg.stop_check:  # from the first waypoint after the root on
-        assert checks["stop_ok"][1:].all()
-        if chance:
-            assert checks["stop_risk"][1:].max(initial=0.0) < 1 - cfg.p_safe
+    if cfg.stop_check:  # from the first waypoint after the root on, one of the two stops passes
+        passes = checks["stop_ok"] & (checks["stop_risk"] < 1 - cfg.p_safe if chance else True)
+        assert passes[1:].any(-1).all()
 
 
 def test_lane_change_reaches_the_goal_with_every_waypoint_safe(plan, lane_change):

@@ -1,10 +1,12 @@
 """The stopping manoeuvre and the inevitable-collision-state check: the braking distance,
-the turn back into one lane, a stopped car within and beyond reach, braking followers."""
+the turn back into one lane, the two lanes a stop may return to, a stopped car within
+and beyond reach, braking followers."""
 
 import dataclasses
 
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from jaxav.planning import PlannerConfig, risk, stopping
 from jaxav.sim import dynamics
@@ -13,16 +15,24 @@ from tests.planning.conftest import LANE, make_problem
 CFG = PlannerConfig()
 
 
-def _checks(problem, state, cfg=CFG):
+def _both(problem, state, cfg=CFG):
+    """Risks ``[2, n]`` and feasibility ``[2]`` of the stops towards the two lanes."""
     keep = risk.kept_obstacles(problem.obstacles, cfg)
     s_j = risk.obstacle_covariance(problem.obstacles, cfg)
     return stopping.stop_checks(jnp.asarray(state, jnp.float32), problem.ego_cov, 0.0, problem.ego_half_extent,
                                 problem, s_j, keep, cfg)
 
 
+def _checks(problem, state, cfg=CFG):
+    """The stop in the lane holding the ego's centre (away from a lane line the other
+    lane's stop turns across it)."""
+    r, ok = _both(problem, state, cfg)
+    return r[0], ok[0]
+
+
 def test_a_straight_stop_covers_the_braking_distance_exactly():
     state = jnp.array([0.0, 1.5 * LANE, 0.0, 12.0])
-    poses, times = stopping.stop_poses(state, make_problem().road, CFG)
+    poses, times = stopping.stop_poses(state, 1.5 * LANE, CFG)
     d = 12.0**2 / (2 * CFG.stop_decel)
     np.testing.assert_allclose(poses[-2], [d, 1.5 * LANE, 0.0], atol=1e-4)
     np.testing.assert_allclose(times[-2], 12.0 / CFG.stop_decel, rtol=1e-6)
@@ -35,14 +45,37 @@ def test_the_stop_law_driven_at_0_1_s_ends_near_the_checked_rest_pose_back_in_on
     the executed law (0.1 s bicycle steps) turns back towards the centre line of the lane
     holding the ego and comes to rest where the coarse check says."""
     state = jnp.array([0.0, 1.5 * LANE + 1.4, 0.2, 10.0])
-    road = make_problem().road
+    lane_y = stopping.stop_lanes(state, make_problem().road)[0]
+    assert float(lane_y) == pytest.approx(1.5 * LANE)
     x = state
     for _ in range(60):
-        x = dynamics.step(x, stopping.stop_control(x, road, CFG), 0.1, CFG.vehicle)
-    poses, _ = stopping.stop_poses(state, road, CFG)
+        x = dynamics.step(x, stopping.stop_control(x, lane_y, CFG), 0.1, CFG.vehicle)
+    poses, _ = stopping.stop_poses(state, lane_y, CFG)
     assert float(x[3]) == 0.0
     assert abs(float(x[2])) < 0.2 and float(x[1]) < 1.5 * LANE + 1.4 + 10.0 * np.sin(0.2)  # turned back
     np.testing.assert_allclose(poses[-1, :2], x[:2], atol=0.6)
+
+
+def test_stop_lanes_are_the_lane_of_the_centre_then_the_one_across_the_nearer_line():
+    road = make_problem().road
+    for y, want in ((1.5 * LANE + 0.3, (1.5, 2.5)), (1.5 * LANE - 0.3, (1.5, 0.5)), (0.2, (0.5, 0.5)),
+                    (4 * LANE - 0.2, (3.5, 3.5)), (1.0 * LANE + 0.05, (1.5, 0.5))):
+        got = stopping.stop_lanes(jnp.array([0.0, y, 0.0, 10.0]), road)
+        np.testing.assert_allclose(got, np.array(want) * LANE, err_msg=str(y))
+
+
+def test_a_stop_that_has_just_crossed_into_a_blocked_lane_turns_back():
+    """Mid-lane-change at 10 m/s, the centre 0.1 m across the line into lane 0, heading
+    into it, a stopped car 8 m ahead there: braking in lane 0 runs into it, turning back
+    to lane 1 is free. The node passes on the second stop, which the closed loop then
+    drives (``choose_stop_lane``); with the car gone both pass and the first is chosen."""
+    state = (0.0, 1.0 * LANE - 0.1, -0.1, 10.0)
+    blocked = make_problem([(8.0 + 2.25 + 2.0, 0, 0.0)])
+    r, ok = _both(blocked, state)
+    assert not bool(ok[0]) and bool(ok[1]) and float(r[1].max()) < 1 - CFG.p_safe
+    cov = blocked.ego_cov
+    assert float(stopping.choose_stop_lane(jnp.asarray(state), cov, 0.0, blocked, CFG)) == pytest.approx(1.5 * LANE)
+    assert float(stopping.choose_stop_lane(jnp.asarray(state), cov, 0.0, make_problem(), CFG)) == pytest.approx(0.5 * LANE)
 
 
 def test_a_stopped_car_within_the_braking_distance_fails_the_check_and_beyond_it_passes():
