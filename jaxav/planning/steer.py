@@ -115,8 +115,8 @@ def node_checks(
     constraint (``risk.chance_ok``), and, with ``stop_check``, able to stop safely
     (``stopping.stop_checks``: one of its two stopping manoeuvres passes the same tests).
 
-    With ``stop_check`` the vehicles behind the node in its lane (``stopping.followers``,
-    at constant velocity to ``time``: the nearest they can be) are left to the stop
+    With ``stop_check`` the vehicles wholly behind the node in its lane
+    (``stopping.followers``, as predicted to ``time``) are left to the stop
     check, which holds them to braking for a stopping ego from there: the
     responsibility of a following driver, instead of a constant-velocity follower
     that would forbid any node slower than the traffic behind. The obstacles move as

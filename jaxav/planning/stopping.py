@@ -29,7 +29,7 @@ car at 9 m/s). It is used twice, with one rule:
    node was planned, the tracker's lag).
 
 What the check assumes of the others (the responsibility rule of a car ahead): a
-vehicle behind the ego in its lane at the node (centre behind the ego's, lateral
+vehicle behind the ego in its lane at the node (wholly behind its rear, lateral
 overlap) brakes with ``follower_decel`` from its predicted position and speed at the
 node's time on, as a following driver must when the car ahead stops; with
 ``leader_decel`` a vehicle ahead in the ego's lane brakes with it from the node's time
@@ -121,17 +121,22 @@ def stop_poses(state: jax.Array, lane_y: jax.Array, cfg: PlannerConfig) -> tuple
 def followers(pose: jax.Array, moved: jax.Array, ego_half: jax.Array, obstacles: ObstacleBelief) -> jax.Array:
     """``[K]`` bool: obstacles behind the ego at ``pose [3]`` in its lane once moved
     with their velocity for ``moved`` s (``[]`` or ``[K]``, ``prediction.cv_time``):
-    centre behind the ego's centre along its heading, lateral offset below the two half
-    widths."""
+    wholly behind the ego's rear along its heading (the obstacle's extent projected on
+    that heading), lateral offset below the two half widths. A car whose front still
+    overlaps the ego's length (the ego swinging in just ahead of it) is beside the
+    ego, not behind it: the node's own checks hold it (``steer.node_checks``)."""
     c, s = jnp.cos(pose[2]), jnp.sin(pose[2])
     centre = obstacles.centre + obstacles.velocity * jnp.asarray(moved)[..., None]
     dx, dy = centre[:, 0] - pose[0], centre[:, 1] - pose[1]
-    return (c * dx + s * dy < 0.0) & (jnp.abs(-s * dx + c * dy) < ego_half[1] + obstacles.half_extent[:, 1])
+    co, so = jnp.cos(obstacles.yaw), jnp.sin(obstacles.yaw)
+    along = obstacles.half_extent[:, 0] * jnp.abs(c * co + s * so) + obstacles.half_extent[:, 1] * jnp.abs(s * co - c * so)
+    behind = c * dx + s * dy + ego_half[0] + along < 0.0
+    return behind & (jnp.abs(-s * dx + c * dy) < ego_half[1] + obstacles.half_extent[:, 1])
 
 
 def leaders(pose: jax.Array, moved: jax.Array, ego_half: jax.Array, obstacles: ObstacleBelief) -> jax.Array:
-    """``[K]`` bool: obstacles ahead of the ego at ``pose [3]`` in its lane once moved
-    for ``moved`` s: the followers of the ego turned around."""
+    """``[K]`` bool: obstacles wholly ahead of the ego at ``pose [3]`` in its lane once
+    moved for ``moved`` s: the followers of the ego turned around."""
     return followers(pose.at[2].add(jnp.pi), moved, ego_half, obstacles)
 
 

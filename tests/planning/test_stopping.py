@@ -8,7 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxav.planning import PlannerConfig, risk, stopping
+from jaxav.planning import PlannerConfig, risk, steer, stopping
 from jaxav.sim import dynamics
 from tests.planning.conftest import LANE, make_problem
 
@@ -97,6 +97,25 @@ def test_a_follower_braking_like_the_ego_stops_behind_it_and_a_softer_one_hits()
     assert not bool(_checks(problem, state, dataclasses.replace(CFG, follower_decel=2.0))[1])
     assert bool(stopping.followers(jnp.asarray(state[:3]), 0.0, problem.ego_half_extent, problem.obstacles)[0])
     np.testing.assert_allclose(stopping.braking_time(jnp.array(10.0), jnp.array(12.0), 4.0), 1.5)  # 18 m at 12 m/s
+
+
+def test_a_car_overlapping_the_egos_length_is_not_a_follower_and_the_node_holds_it():
+    """The ego swinging into lane 1 just ahead of a car there (0.5 m to the side of its
+    centre line, heading 0.1 rad, the car's centre 3 m behind the ego's, so that its
+    front overlaps the ego's rear): not a follower (it is beside the ego), so the node's
+    exact test sees the overlap and the node fails; 6 m further back the car is wholly
+    behind, a follower, and the node passes."""
+    half = jnp.array([2.25, 0.9])
+    pose = jnp.array([0.0, 1.5 * LANE - 0.5, 0.1])
+    beside, behind = make_problem([(-3.0, 1, 5.0)]), make_problem([(-9.0, 1, 5.0)])
+    assert not bool(stopping.followers(pose, 0.0, half, beside.obstacles)[0])
+    assert bool(stopping.followers(pose, 0.0, half, behind.obstacles)[0])
+    state = jnp.concatenate([pose, jnp.array([10.0])])
+    for problem, feasible in ((beside, False), (behind, True)):
+        keep = risk.kept_obstacles(problem.obstacles, CFG)
+        s_j = risk.obstacle_covariance(problem.obstacles, CFG)
+        _, ok = steer.node_checks(state, problem.ego_cov, jnp.asarray(0.0), jnp.asarray(0.0), problem, s_j, keep, CFG)
+        assert bool(ok) == feasible
 
 
 def test_a_leader_braking_harder_than_the_ego_needs_the_gap_the_braking_distances_say():
