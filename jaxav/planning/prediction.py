@@ -59,7 +59,8 @@ class Prediction:
 
     def ratio(self, time: jax.Array) -> jax.Array:
         """``[K]`` predicted over believed speed at ``time`` (held after the table ends)."""
-        return self._at(self.speed_ratio, jnp.minimum(jnp.asarray(time, jnp.float32), self.dt * (self.tau.shape[1] - 1)))
+        end = self.dt * (self.tau.shape[1] - 1)
+        return self._at(self.speed_ratio, jnp.minimum(jnp.asarray(time, jnp.float32), end))
 
 
 def set_speeds(speed: jax.Array, gap: jax.Array, leader_speed: jax.Array, cfg: traffic.TrafficConfig) -> jax.Array:
@@ -83,7 +84,8 @@ def predict(obstacles: ObstacleBelief, keep: jax.Array, cfg: PlannerConfig) -> P
     believed = jnp.sqrt(jnp.sum(obstacles.velocity**2, -1))  # [K]
 
     def leader(x, speed):
-        gap, index = traffic.gap_to_leader(boxes.at[:, 0].set(x), boxes.at[:, 0].set(x), keep, idm)
+        moved = boxes.at[:, 0].set(x)
+        gap, index = traffic.gap_to_leader(moved, moved, keep, idm)
         return gap, speed[index]
 
     desired = set_speeds(believed, *leader(boxes[:, 0], believed), idm)

@@ -149,8 +149,8 @@ def grow_tree(
         # feasible prefixes, and the goal connections that reach the goal.
         sample = samples[jnp.minimum(it, cfg.max_iterations - 1)]
         slots, active = select_candidates(tree, sample, goal_nodes, cfg)
-        branch, connect, evaluated, live = extend(problem, obstacle_cov, keep, tree_lib.start_nodes(tree, slots), sample,
-                                                  active & running, cfg, batch_axis, prediction)
+        branch, connect, evaluated, live = extend(problem, obstacle_cov, keep, tree_lib.start_nodes(tree, slots),
+                                                  sample, active & running, cfg, batch_axis, prediction)
         end = tree_lib.end_slots(tree, branch)  # where each connection hangs from
         attached = (branch.length > 0) & (end < cfg.max_nodes)
         connect = connect.replace(length=jnp.where(attached, connect.length, 0))

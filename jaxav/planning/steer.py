@@ -122,11 +122,12 @@ def node_checks(
     that would forbid any node slower than the traffic behind. The obstacles move as
     ``prediction`` has them (``prediction.predict``; ``None``: constant velocity)."""
     half = problem.ego_half_extent
+    moved = cv_time(prediction, time)  # [K] (or []): the obstacles' displacement to the node, once
     ahead = keep
     if cfg.stop_check:
-        ahead = keep & ~stopping.followers(state[:3], cv_time(prediction, time), half, problem.obstacles)
+        ahead = keep & ~stopping.followers(state[:3], moved, half, problem.obstacles)
     r, collision = risk_lib.checks_with_prediction(state[:3], cov, time, half, problem.obstacles, obstacle_cov, ahead,
-                                                   cfg, prediction)
+                                                   cfg, moved=moved)
     ok = problem.road.contains(state[:3], half) & ~collision & risk_lib.chance_ok(r, spent, problem.risk_bound, cfg)
     if cfg.stop_check:
         stop_risk, stop_free = stopping.stop_checks(state, cov, time, half, problem, obstacle_cov, keep, cfg,

@@ -129,9 +129,10 @@ def followers(pose: jax.Array, moved: jax.Array, ego_half: jax.Array, obstacles:
     centre = obstacles.centre + obstacles.velocity * jnp.asarray(moved)[..., None]
     dx, dy = centre[:, 0] - pose[0], centre[:, 1] - pose[1]
     co, so = jnp.cos(obstacles.yaw), jnp.sin(obstacles.yaw)
-    along = obstacles.half_extent[:, 0] * jnp.abs(c * co + s * so) + obstacles.half_extent[:, 1] * jnp.abs(s * co - c * so)
+    oa, ob = obstacles.half_extent[:, 0], obstacles.half_extent[:, 1]
+    along = oa * jnp.abs(c * co + s * so) + ob * jnp.abs(s * co - c * so)  # its support on the ego's heading
     behind = c * dx + s * dy + ego_half[0] + along < 0.0
-    return behind & (jnp.abs(-s * dx + c * dy) < ego_half[1] + obstacles.half_extent[:, 1])
+    return behind & (jnp.abs(-s * dx + c * dy) < ego_half[1] + ob)
 
 
 def leaders(pose: jax.Array, moved: jax.Array, ego_half: jax.Array, obstacles: ObstacleBelief) -> jax.Array:

@@ -73,9 +73,11 @@ def test_a_stop_that_has_just_crossed_into_a_blocked_lane_turns_back():
     blocked = make_problem([(8.0 + 2.25 + 2.0, 0, 0.0)])
     r, ok = _both(blocked, state)
     assert not bool(ok[0]) and bool(ok[1]) and float(r[1].max()) < 1 - CFG.p_safe
-    cov = blocked.ego_cov
-    assert float(stopping.choose_stop_lane(jnp.asarray(state), cov, 0.0, blocked, CFG)) == pytest.approx(1.5 * LANE)
-    assert float(stopping.choose_stop_lane(jnp.asarray(state), cov, 0.0, make_problem(), CFG)) == pytest.approx(0.5 * LANE)
+    def chosen(problem):
+        return float(stopping.choose_stop_lane(jnp.asarray(state), problem.ego_cov, 0.0, problem, CFG))
+
+    assert chosen(blocked) == pytest.approx(1.5 * LANE)
+    assert chosen(make_problem()) == pytest.approx(0.5 * LANE)
 
 
 def test_a_stopped_car_within_the_braking_distance_fails_the_check_and_beyond_it_passes():
