@@ -81,6 +81,7 @@ class ClosedLoopConfig:
     replan_every: int = 5  # steps executed per planning cycle (0.5 s)
     lookahead: int = 5  # waypoints between the nearest one and the steering target
     stopping_decel: float = 3.0  # m/s^2, braking towards the end of a path that misses the goal (stop_check off)
+    position_gain: float = 1.0  # 1/s^2, the tracker's acceleration per m behind the plan's waypoint of now (track)
     stop_decel: float = 6.0  # m/s^2, braking of the stopping manoeuvre when driven (the planner checks its own)
     group_size: int = 1  # episodes vmapped together (1: a sequential map, best on a CPU)
     aim_radius: float = 0.6  # m, the goal region each cycle's problem gives the planner: inside env.goal_radius,
@@ -91,6 +92,7 @@ class ClosedLoopConfig:
         check_fields(self, [
             (self.replan_every > 0, "replan_every", "must be positive"),
             (self.lookahead > 0, "lookahead", "must be positive"),
+            (self.position_gain >= 0.0, "position_gain", "must not be negative"),
             (self.group_size > 0, "group_size", "must be positive"),
             (self.stop_decel >= self.planner.stop_decel, "stop_decel", "must not be below planner.stop_decel"),
             (self.planner.dt == self.env.dt, "planner.dt", f"must equal env.dt={self.env.dt}"),
@@ -153,24 +155,32 @@ def load_episodes(path: str | os.PathLike) -> tuple[Episodes, dict[str, float]]:
     return Episodes(**fields, beliefs=belief), extra
 
 
-def track(ego: jax.Array, path: Path, stop_at_end: jax.Array, prev_errors: jax.Array, stop_lane: jax.Array,
-          cfg: ClosedLoopConfig) -> tuple[jax.Array, jax.Array]:
+def track(ego: jax.Array, path: Path, step: jax.Array, stop_at_end: jax.Array, prev_errors: jax.Array,
+          stop_lane: jax.Array, cfg: ClosedLoopConfig) -> tuple[jax.Array, jax.Array]:
     """The tracking controller: control ``[2]`` and tracking errors ``[2]`` that follow
-    the reference ``path`` from the true state ``ego [4]``. Steering: the PD law of the
-    planner's steering (``PlannerConfig.kp_heading``, ``kd_heading``) on the heading
-    error to the waypoint ``lookahead`` past the nearest one (near the end, a point that
-    far beyond the last waypoint along its heading); speed: the planner's speed
-    loop towards the next waypoint's speed, capped when ``stop_at_end`` (a path that
-    does not reach the goal) so that the ego comes to rest at the path's end with a
-    deceleration of ``stopping_decel`` (the paper's planner; a planner with
-    ``stop_check`` may drive on, see ``make_episode``). Without a path, and past the last
-    waypoint of one, it drives the planner's stopping manoeuvre
-    (``stopping.stop_control``: braking towards the centre line ``y = stop_lane``, held
-    for the cycle, at ``stop_decel``; ``stopping.choose_stop_lane`` picks it), the one
-    every node of a ``stop_check`` planner's tree was checked to be able to execute
-    safely (at the planner's own, gentler ``stop_decel``). ``prev_errors`` are the
-    errors of the previous step
-    (the D term); pass this step's own on a first step."""
+    the reference ``path`` from the true state ``ego [4]`` at ``step`` steps of ``dt``
+    into the cycle (the path's waypoint ``step`` is where the plan has the ego now: one
+    waypoint per step from the cycle's start). Steering: the PD law of the planner's
+    steering (``PlannerConfig.kp_heading``, ``kd_heading``) on the heading error to the
+    waypoint ``lookahead`` past the nearest one (near the end, a point that far beyond
+    the last waypoint along its heading). Speed: the plan's own acceleration at
+    waypoint ``step`` fed forward, with feedback on the speed error (the planner's
+    ``speed_gain``) and on the distance to that waypoint along its heading
+    (``position_gain``), so the ego keeps the plan's speeds and timing, the states
+    every node and its stop were checked in. (A speed loop towards the next waypoint's
+    speed alone lags a braking plan by about its deceleration over ``speed_gain``: 2
+    m/s at 4 m/s^2, which left the ego at the end of a cycle's path faster than the
+    node whose stop was checked there.) With ``stop_at_end`` (a path that does not
+    reach the goal, the paper's planner; a planner with ``stop_check`` may drive on,
+    see ``make_episode``) the speed is instead a loop towards the next waypoint's
+    speed, capped so that the ego comes to rest at the path's end with a deceleration
+    of ``stopping_decel``. Without a path, and from the path's last waypoint on (in
+    time), it drives the planner's stopping manoeuvre (``stopping.stop_control``:
+    braking towards the centre line ``y = stop_lane``, held for the cycle, at
+    ``stop_decel``; ``stopping.choose_stop_lane`` picks it), the one every node of a
+    ``stop_check`` planner's tree was checked to be able to execute safely (at the
+    planner's own, gentler ``stop_decel``). ``prev_errors`` are the errors of the
+    previous step (the D term); pass this step's own on a first step."""
     p = cfg.planner
     last = jnp.maximum(path.length - 1, 0)
     nearest = path.nearest(ego[:2])
@@ -178,17 +188,23 @@ def track(ego: jax.Array, path: Path, stop_at_end: jax.Array, prev_errors: jax.A
     beyond = jnp.maximum(nearest + cfg.lookahead - last, 0) * p.dt * jnp.maximum(end[3], p.min_speed)
     target = jnp.where(beyond > 0, end[:2] + beyond * jnp.stack([jnp.cos(end[2]), jnp.sin(end[2])]),
                        path.states[jnp.minimum(nearest + cfg.lookahead, last), :2])
-    v_ref = jnp.where((path.length > 0) & (nearest < last), path.states[jnp.minimum(nearest + 1, last), 3], 0.0)
-    step = jnp.sqrt(jnp.sum(jnp.diff(path.states[:, :2], axis=0) ** 2, -1))  # [P - 1]
-    ahead = jnp.sum(jnp.where((jnp.arange(step.shape[0]) >= nearest) & (jnp.arange(step.shape[0]) < last), step, 0.0))
-    ahead = jnp.maximum(ahead - ego[3] / p.speed_gain, 0.0)  # less the distance the speed loop's lag covers
-    v_ref = jnp.where(stop_at_end, jnp.minimum(v_ref, jnp.sqrt(2.0 * cfg.stopping_decel * ahead)), v_ref)
     errors = tracking_errors(ego, target)
     rate = geometry.wrap_angle(errors[0] - prev_errors[0]) / p.dt
     steer = p.kp_heading * errors[0] + p.kd_heading * rate
-    control = dynamics.clip_control(jnp.stack([p.speed_gain * (v_ref - ego[3]), steer]), p.vehicle)
+    now = path.states[jnp.minimum(step, last)]
+    planned_accel = (path.states[jnp.minimum(step + 1, last), 3] - now[3]) / p.dt
+    along = jnp.cos(now[2]) * (now[0] - ego[0]) + jnp.sin(now[2]) * (now[1] - ego[1])
+    accel = planned_accel + p.speed_gain * (now[3] - ego[3]) + cfg.position_gain * along
+    step_lengths = jnp.sqrt(jnp.sum(jnp.diff(path.states[:, :2], axis=0) ** 2, -1))  # [P - 1]
+    index = jnp.arange(step_lengths.shape[0])
+    ahead = jnp.sum(jnp.where((index >= nearest) & (index < last), step_lengths, 0.0))
+    ahead = jnp.maximum(ahead - ego[3] / p.speed_gain, 0.0)  # less the distance the speed loop's lag covers
+    v_capped = jnp.minimum(path.states[jnp.minimum(nearest + 1, last), 3], jnp.sqrt(2.0 * cfg.stopping_decel * ahead))
+    accel = jnp.where(stop_at_end, p.speed_gain * (v_capped - ego[3]), accel)
+    control = dynamics.clip_control(jnp.stack([accel, steer]), p.vehicle)
     stop = stop_control(ego, stop_lane, p, cfg.stop_decel)
-    return jnp.where((path.length > 0) & (nearest < last), control, stop), errors
+    following = (path.length > 0) & jnp.where(stop_at_end, nearest < last, step < last)
+    return jnp.where(following, control, stop), errors
 
 
 def _nearest_vehicle(state: env.EnvState) -> tuple[jax.Array, jax.Array, jax.Array]:
@@ -308,7 +324,7 @@ def make_episode(cfg: ClosedLoopConfig, perceive: Perceive) -> Callable[[jax.Arr
 
         def one(carry, k):
             state, errors = carry
-            control, errors = track(state.scenario.ego_state, path, stop_at_end, errors, stop_lane, cfg)
+            control, errors = track(state.scenario.ego_state, path, k, stop_at_end, errors, stop_lane, cfg)
             nxt = env.step(state, control, cfg.env)
             ego = nxt.scenario.ego_state
             cov = jnp.where(path.length > 0, path.covs[path.nearest(ego[:2])],
@@ -317,7 +333,7 @@ def make_episode(cfg: ClosedLoopConfig, perceive: Perceive) -> Callable[[jax.Arr
             row = (ego, ~state.done, jnp.where(state.done, 0.0, r), nxt.clearance)
             return (nxt, errors), row
 
-        errors = track(state.scenario.ego_state, path, stop_at_end, jnp.zeros(2), stop_lane, cfg)[1]  # no D kick
+        errors = track(state.scenario.ego_state, path, 0, stop_at_end, jnp.zeros(2), stop_lane, cfg)[1]  # no D kick
         (state, _), rows = jax.lax.scan(one, (state, errors), jnp.arange(steps))
         return state, rows
 

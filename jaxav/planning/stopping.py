@@ -201,8 +201,10 @@ def choose_stop_lane(state: jax.Array, cov: jax.Array, time: jax.Array, problem:
                      cfg: PlannerConfig) -> jax.Array:
     """``[]`` m: the centre line a stop from ``state [4]`` (pose covariance ``cov``,
     ``time`` s after ``problem``'s beliefs) returns to: the first of its ``stop_lanes``
-    whose stop passes ``stop_checks`` and the chance constraint, else the one whose
-    stop is free of the nominal boxes with the lower largest risk. What the closed loop
+    whose stop passes ``stop_checks`` and the chance constraint, else the one with the
+    lower largest risk among those whose stop is free of the nominal boxes (among both
+    when neither is: the stop that hits least surely, not the lane of the centre by
+    default). What the closed loop
     drives when a path ends or there is none (``jaxav.closed_loop.rollout.track``),
     by the rule every node of the tree was checked with."""
     obs = problem.obstacles
@@ -210,6 +212,6 @@ def choose_stop_lane(state: jax.Array, cov: jax.Array, time: jax.Array, problem:
     prediction = prediction_lib.predict(obs, keep, cfg)
     risk, free = stop_checks(state, cov, time, problem.ego_half_extent, problem, obstacle_cov, keep, cfg, prediction)
     ok = stop_ok(risk, free, jnp.asarray(0.0), problem.risk_bound, cfg)
-    worst = jnp.where(free, jnp.max(risk, -1), jnp.inf)
+    worst = jnp.where(free | ~jnp.any(free), jnp.max(risk, -1), jnp.inf)
     choice = jnp.where(jnp.any(ok), jnp.argmax(ok), jnp.argmin(worst))
     return stop_lanes(state, problem.road)[choice]

@@ -91,9 +91,9 @@ def test_tracker_follows_a_straight_path_and_stops_at_the_end_of_a_fallback_path
     path = path.replace(states=path.states.at[:n].set(states), valid=jnp.arange(path.valid.shape[0]) < n)
     ego = jnp.array([0.0, 5.0, 0.05, 8.0])  # 0.4 m to the right, yawed a little
     for stop in (False, True):
-        x, errors, xs = ego, cl.track(ego, path, jnp.asarray(stop), jnp.zeros(2), ROAD.lane_center(1), cfg)[1], []
-        for _ in range(60):
-            u, errors = cl.track(x, path, jnp.asarray(stop), errors, ROAD.lane_center(1), cfg)
+        x, errors, xs = ego, cl.track(ego, path, 0, jnp.asarray(stop), jnp.zeros(2), ROAD.lane_center(1), cfg)[1], []
+        for k in range(60):
+            u, errors = cl.track(x, path, k, jnp.asarray(stop), errors, ROAD.lane_center(1), cfg)
             x = env.dynamics.step(x, u, 0.1, cfg.planner.vehicle)
             xs.append(np.asarray(x))
         xs = np.array(xs)
@@ -102,6 +102,32 @@ def test_tracker_follows_a_straight_path_and_stops_at_the_end_of_a_fallback_path
             assert xs[35, 3] < 6.5 and xs[-1, 3] < 0.5 and abs(xs[-1, 0] - float(states[-1, 0])) < 0.5
         else:  # keeps the path's speed up to its end (then stops: the end of a goal path is the goal)
             assert xs[35, 3] > 7.5 and xs[-1, 3] < 1.0
+
+
+def test_tracker_keeps_the_speeds_and_timing_of_a_braking_plan():
+    """Oracle: the plan itself, integrated with the vehicle's own dynamics (a straight
+    stop at 4 m/s^2 from 9 m/s). A speed loop towards the next waypoint's speed alone
+    would lag it by about 4 / speed_gain = 2 m/s; the tracker feeds the planned
+    acceleration forward and corrects speed and along-track position."""
+    cfg = cl.ClosedLoopConfig()
+    x, states = jnp.array([0.0, 5.4, 0.0, 9.0]), []
+    for _ in range(24):
+        states.append(x)
+        x = env.dynamics.step(x, jnp.array([-4.0, 0.0]), 0.1, cfg.planner.vehicle)
+    n = len(states)
+    path = Path.empty(cfg.planner.max_path_len)
+    path = path.replace(states=path.states.at[:n].set(jnp.stack(states)), valid=jnp.arange(path.valid.shape[0]) < n,
+                        time=path.time.at[:n].set(0.1 * jnp.arange(n)))
+    ego = jnp.array([0.3, 5.4, 0.0, 8.7])  # 0.3 m ahead of the plan and 0.3 m/s slower
+    errors, got = cl.track(ego, path, 0, jnp.asarray(False), jnp.zeros(2), ROAD.lane_center(1), cfg)[1], []
+    for k in range(n - 1):
+        u, errors = cl.track(ego, path, k, jnp.asarray(False), errors, ROAD.lane_center(1), cfg)
+        ego = env.dynamics.step(ego, u, 0.1, cfg.planner.vehicle)
+        got.append(np.asarray(ego))
+    got, want = np.array(got), np.asarray(jnp.stack(states[1:]))
+    assert np.max(np.abs(got[10:, 3] - want[10:, 3])) < 0.15  # converged onto the plan's speeds ...
+    assert np.max(np.abs(got[10:, 0] - want[10:, 0])) < 0.1  # ... and its positions at their times
+    assert np.all(got[:, 3] <= np.maximum(want[:, 3], 8.7) + 1e-3)  # never faster than the plan while catching up
 
 
 def test_select_points_keeps_far_points_first_inside_the_range():
