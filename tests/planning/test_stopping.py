@@ -80,6 +80,20 @@ def test_a_stop_that_has_just_crossed_into_a_blocked_lane_turns_back():
     assert chosen(make_problem()) == pytest.approx(0.5 * LANE)
 
 
+def test_when_neither_stop_is_free_the_one_that_hits_less_surely_is_driven():
+    """Stopped cars ahead in both lanes, each within the 12.5 m the stop needs from 10 m/s:
+    neither stop is free, and the closed loop drives the one towards the farther car
+    (the lower largest risk), whichever lane holds the centre, not the lane of the
+    centre by default."""
+    state = (0.0, 1.0 * LANE - 0.1, -0.1, 10.0)  # centre in lane 0, across the line from lane 1
+    for near, far, want in ((0, 1, 1.5), (1, 0, 0.5)):
+        problem = make_problem([(6.0 + 4.25, near, 0.0), (10.0 + 4.25, far, 0.0)])
+        r, ok = _both(problem, state)
+        assert not bool(ok.any())
+        got = float(stopping.choose_stop_lane(jnp.asarray(state), problem.ego_cov, 0.0, problem, CFG))
+        assert got == pytest.approx(want * LANE), (near, far)
+
+
 def test_a_stopped_car_within_the_braking_distance_fails_the_check_and_beyond_it_passes():
     state = (0.0, 1.5 * LANE, 0.0, 12.0)  # 18 m to stop at 4 m/s^2
     near = make_problem([(15.0, 1, 0.0)])
