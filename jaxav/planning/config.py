@@ -79,7 +79,8 @@ class PlannerConfig:
     # Inevitable collision states (stopping.py): every node must be able to stop safely.
     stop_check: bool = True  # each node's stopping manoeuvre is checked like a node (False: the paper's planner)
     stop_decel: float = 4.0  # m/s^2, braking of the stopping manoeuvre
-    stop_points: int = 3  # poses checked along the manoeuvre, its rest pose not counted
+    stop_points: int = 3  # poses checked along the manoeuvre every 1/stop_points of its duration, ...
+    stop_distance_points: int = 4  # ... and every 1/stop_distance_points of its distance (the rest pose once)
     stop_gain: float = 1.0  # rad steer per rad heading error towards the nearest lane centre
     stop_preview: float = 0.7  # s of look-ahead of that heading (at least 5 m)
     follower_decel: float = 4.0  # m/s^2 a vehicle behind in the ego's lane is assumed to brake with for a stop
@@ -110,6 +111,7 @@ class PlannerConfig:
             (self.prediction_steps > 0, "prediction_steps", "must be positive"),
             (self.stop_decel > 0.0, "stop_decel", "must be positive"),
             (self.stop_points > 0, "stop_points", "must be positive"),
+            (self.stop_distance_points > 0, "stop_distance_points", "must be positive"),
             (self.follower_decel > 0.0, "follower_decel", "must be positive"),
             (self.leader_decel is None or self.leader_decel > 0.0, "leader_decel", "must be positive or None"),
         ])

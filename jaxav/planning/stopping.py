@@ -13,10 +13,11 @@ car at 9 m/s). It is used twice, with one rule:
 
 1. **The planner's check** (``stop_checks``, in ``steer.extend`` for every node, as
    CL-RRT proper does): from a node's state the manoeuvre towards each of the two
-   lanes is integrated in ``stop_points`` equal time steps to rest (``SUBSTEPS``
-   midpoint-rule steps each: speed falls linearly, so the distance ``v^2 / (2 a)`` is
-   exact) and each pose, and the rest pose once more ``REST_WAIT`` s later against the
-   braking followers, is checked like a node (road, exact collision, chance constraint
+   lanes is integrated to rest (``stop_poses``: ``SUBSTEPS`` midpoint-rule steps
+   between checked poses; speed falls linearly, so the distance ``v^2 / (2 a)`` is
+   exact) and each pose at ``stop_times`` (every ``1 / stop_points`` of the stop's
+   duration and every ``1 / stop_distance_points`` of its distance), and the rest pose
+   once more ``REST_WAIT`` s later against the braking followers, is checked like a node (road, exact collision, chance constraint
    with the node's own covariance and the obstacles predicted to that time). A node
    none of whose two stops passes is infeasible: the tree holds only states from which
    the car can stop.
@@ -41,11 +42,17 @@ ego. Without the followers' braking no stop is ever safe in traffic (a follower 
 does not react runs into any car that stops), which is why the planner's ordinary
 node check, whose followers do not react to the ego, is not applied to the stop.
 
-Resolution: the stop is checked at ``stop_points`` poses and its rest pose, not
-continuously. A braking follower's gap to the stopping ego only shrinks, so the rest
-check at the end catches it; a vehicle crossing the ego's stopping path between two
-checked poses (a fast one alongside while the ego turns back into its lane) can be
-missed, as the tree's own nodes, 0.1 s apart, cannot.
+Resolution: the stop is checked at ``stop_times`` and its rest pose, not
+continuously. Consecutive poses are at most ``v^2 / (2 a) / stop_distance_points``
+apart (7 m at 15 m/s with the defaults): less than the ego's length plus a car's, so
+a stopped car in the stop's path overlaps one of the checked boxes. A braking
+follower's gap to the stopping ego only shrinks, so the rest check at the end catches
+it; a vehicle crossing the ego's stopping path between two checked poses (a fast one
+alongside while the ego turns back into its lane) can be missed, as the tree's own
+nodes, 0.1 s apart, cannot. (With the ``stop_points`` poses equal in time alone, the
+default before, the first was ``5/18 v^2 / a`` ahead, 12 m at 13 m/s: a node 6 m
+behind a stopped car passed its stop check, and the sweep at commit dfec76b ran into
+one at 13 m/s.)
 """
 
 from __future__ import annotations
@@ -93,29 +100,45 @@ def stop_control(state: jax.Array, lane_y: jax.Array, cfg: PlannerConfig, decel:
     return clip_control(jnp.stack([-jnp.asarray(decel, jnp.float32), steer]), cfg.vehicle)
 
 
-def stop_poses(state: jax.Array, lane_y: jax.Array, cfg: PlannerConfig) -> tuple[jax.Array, jax.Array]:
-    """Poses ``[stop_points + 1, 3]`` of the stopping manoeuvre from ``state [4]`` towards
-    the centre line ``lane_y`` and their times ``[stop_points + 1]`` s after it starts:
-    the manoeuvre to rest in ``stop_points * SUBSTEPS`` equal steps (midpoint rule in
-    speed and heading), a pose every ``SUBSTEPS`` steps, then the rest pose ``REST_WAIT``
-    s later."""
-    n = cfg.stop_points
-    h = state[3] / (cfg.stop_decel * n * SUBSTEPS)  # s per step; 0 at rest
+def stop_times(speed: jax.Array, cfg: PlannerConfig) -> jax.Array:
+    """``[stop_points + stop_distance_points - 1]`` s, ascending: the times after a stop
+    from ``speed`` starts at which its poses are checked, every ``1 / stop_points`` of
+    its duration ``v / a`` and every ``1 / stop_distance_points`` of its braking
+    distance ``v^2 / (2 a)`` (the distance ``d`` is reached at ``(v - sqrt(v^2 - 2 a
+    d)) / a``), the rest time once. Equal times alone put the first pose 5/18 ``v^2 /
+    a`` ahead, 12 m at 13 m/s, past a stopped car closer than that; equal distances
+    alone leave the last quarter of the distance, half the time, unchecked against
+    the cars moving alongside."""
+    duration = speed / cfg.stop_decel
+    by_time = duration * jnp.arange(1, cfg.stop_points + 1) / cfg.stop_points
+    fraction = jnp.arange(1, cfg.stop_distance_points) / cfg.stop_distance_points
+    by_distance = duration * (1.0 - jnp.sqrt(1.0 - fraction))
+    return jnp.sort(jnp.concatenate([by_time, by_distance]))
 
-    def step(s, _):
+
+def stop_poses(state: jax.Array, lane_y: jax.Array, cfg: PlannerConfig) -> tuple[jax.Array, jax.Array]:
+    """Poses ``[n + 1, 3]`` of the stopping manoeuvre from ``state [4]`` towards the
+    centre line ``lane_y`` and their times ``[n + 1]`` s after it starts: the poses at
+    the ``n`` ``stop_times``, integrated in ``SUBSTEPS`` equal steps between two of them
+    (midpoint rule in speed and heading: the speed falls linearly, so a straight stop's
+    distances are exact), then the rest pose ``REST_WAIT`` s later."""
+    times = stop_times(state[3], cfg)
+
+    def step(s, h):
         steer = stop_control(s, lane_y, cfg)[1]
         v_mid = s[3] - 0.5 * cfg.stop_decel * h
         yaw_rate = v_mid / cfg.vehicle.wheelbase * jnp.tan(steer)
         yaw_mid = s[2] + 0.5 * yaw_rate * h
         nxt = jnp.stack([s[0] + v_mid * jnp.cos(yaw_mid) * h, s[1] + v_mid * jnp.sin(yaw_mid) * h,
                          wrap_angle(s[2] + yaw_rate * h), jnp.maximum(s[3] - cfg.stop_decel * h, 0.0)])
-        return nxt, nxt[:3]
+        return nxt, None
 
-    _, poses = jax.lax.scan(step, state, None, length=n * SUBSTEPS)
-    poses = poses[SUBSTEPS - 1::SUBSTEPS]
-    poses = jnp.concatenate([poses, poses[-1:]])
-    times = jnp.concatenate([SUBSTEPS * h * jnp.arange(1, n + 1), (n * SUBSTEPS * h + REST_WAIT)[None]])
-    return poses, times
+    def interval(s, h):
+        s, _ = jax.lax.scan(step, s, jnp.full(SUBSTEPS, h))
+        return s, s[:3]
+
+    _, poses = jax.lax.scan(interval, state, jnp.diff(times, prepend=0.0) / SUBSTEPS)
+    return jnp.concatenate([poses, poses[-1:]]), jnp.concatenate([times, (times[-1] + REST_WAIT)[None]])
 
 
 def followers(pose: jax.Array, moved: jax.Array, ego_half: jax.Array, obstacles: ObstacleBelief) -> jax.Array:
@@ -154,7 +177,7 @@ def stop_checks(
     obstacle_cov: jax.Array, keep: jax.Array, cfg: PlannerConfig, prediction: Prediction | None = None,
 ) -> tuple[jax.Array, jax.Array]:
     """The stopping manoeuvres from a node towards each of its two ``stop_lanes``
-    (module docstring): ``risk [2, stop_points + 1]`` (Eq. 22 at each checked pose, the
+    (module docstring): ``risk [2, n + 1]`` (Eq. 22 at each checked pose, ``stop_poses``, the
     node's covariance ``cov [3, 3]``, obstacles as ``prediction`` has them at ``time`` s
     plus the pose's time, followers braking from their predicted speed at ``time``, and
     leaders with ``leader_decel``) and ``ok [2]`` (every pose on the road and free of the

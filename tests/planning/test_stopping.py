@@ -103,6 +103,23 @@ def test_a_stopped_car_within_the_braking_distance_fails_the_check_and_beyond_it
     assert bool(ok) and float(r.max()) < 1 - CFG.p_safe
 
 
+def test_a_stopped_car_just_ahead_of_a_fast_node_is_not_jumped_over_by_the_checked_poses():
+    """At 13 m/s the stop needs 21 m. A stopped car 1.25-2.75 m ahead of the ego's front
+    (centre 5.5-7 m ahead) lies between the node and the first pose of a stop checked at
+    equal times only (``stop_distance_points=1``: 5/18 v^2 / a = 11.7 m ahead), which then
+    passes; poses at most a quarter of the braking distance apart catch it. Oracle: the
+    braking distance (any car closer than it, in the lane, must fail)."""
+    state = (0.0, 1.5 * LANE, 0.0, 13.0)
+    times_only = dataclasses.replace(CFG, stop_distance_points=1)
+    for x in (5.5, 7.0, 12.0, 16.0):
+        problem = make_problem([(x, 1, 0.0)])
+        assert not bool(_checks(problem, state)[1]), x
+    assert bool(_checks(make_problem([(5.5, 1, 0.0)]), state, times_only)[1])  # the check before: jumped over
+    d = 13.0**2 / (2 * CFG.stop_decel)
+    poses, _ = stopping.stop_poses(jnp.asarray(state), 1.5 * LANE, CFG)
+    assert np.max(np.diff(np.concatenate([[0.0], np.asarray(poses[:, 0])]))) <= d / CFG.stop_distance_points + 1e-3
+
+
 def test_a_follower_braking_like_the_ego_stops_behind_it_and_a_softer_one_hits():
     """A car 8 m behind at 12 m/s: braking with ``follower_decel`` (4 m/s^2, as the
     ego) it stops behind the ego (the check passes); braking with 2 m/s^2 it needs 36 m
