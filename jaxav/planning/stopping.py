@@ -17,8 +17,9 @@ car at 9 m/s). It is used twice, with one rule:
    between checked poses; speed falls linearly, so the distance ``v^2 / (2 a)`` is
    exact) and each pose at ``stop_times`` (every ``1 / stop_points`` of the stop's
    duration and every ``1 / stop_distance_points`` of its distance), and the rest pose
-   once more ``REST_WAIT`` s later against the braking followers, is checked like a node (road, exact collision, chance constraint
-   with the node's own covariance and the obstacles predicted to that time). A node
+   once more ``REST_WAIT`` s later against the braking followers, is checked like a
+   node (road, exact collision, chance constraint with the node's own covariance and
+   the obstacles predicted to that time). A node
    none of whose two stops passes is infeasible: the tree holds only states from which
    the car can stop.
 2. **The closed loop's fallback** (``jaxav.closed_loop.rollout.track``): where a path
@@ -51,8 +52,8 @@ it; a vehicle crossing the ego's stopping path between two checked poses (a fast
 alongside while the ego turns back into its lane) can be missed, as the tree's own
 nodes, 0.1 s apart, cannot. (With the ``stop_points`` poses equal in time alone, the
 default before, the first was ``5/18 v^2 / a`` ahead, 12 m at 13 m/s: a node 6 m
-behind a stopped car passed its stop check, and the sweep at commit dfec76b ran into
-one at 13 m/s.)
+(centre to centre) behind a stopped car passed its stop check, and the sweep at
+commit dfec76b ran into one at 13 m/s.)
 """
 
 from __future__ import annotations
