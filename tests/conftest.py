@@ -9,11 +9,16 @@ shared by the xdist workers and the subprocesses that tests start (through
 folder, removed at its end, so a run never reads another run's entries (a cache the
 caller names in ``JAX_COMPILATION_CACHE_DIR`` is used as it is).
 
-The suite's time is mostly compilation, so its programs are compiled at XLA's lowest
-backend optimisation level (``XLA_FLAGS=--xla_backend_optimization_level=0``, unless the
-caller's ``XLA_FLAGS`` set a level): programs compile faster and run slower (the suite's
-time before and after: README, Measured figures). Subprocesses inherit it. The library
-itself sets no flag.
+The suite's time is mostly compilation, so its programs are compiled for compile time
+(``TEST_XLA_FLAGS``, each unless the caller's ``XLA_FLAGS`` set that flag): at XLA's lowest
+backend optimisation level (``--xla_backend_optimization_level=0``; the suite's time before
+and after: README, Measured figures), and with the CPU backend's elemental emitters for
+fusions instead of its MLIR fusion emitters (``--xla_cpu_use_fusion_emitters=false``: a
+planner, a training step or a rollout compiles in a third to a half of the time; the CPU
+time of ``tests/planning/test_pu_rrt.py`` went from 113 s to 79 s). Programs compile faster
+and run slower, and round differently (``erf`` may round above 1: the Monte Carlo of
+``tests/closed_loop/test_safety.py`` compiles with the library's defaults). Subprocesses
+inherit them. The library itself sets no flag.
 """
 
 import os
@@ -28,13 +33,14 @@ import pytest
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 KITTI_ROOT = ROOT.parent / "shared" / "data" / "kitti" / "training"
 MIN_CACHED_COMPILE_S = 0.5  # smaller programs compile faster than they load
-TEST_XLA_FLAGS = "--xla_backend_optimization_level=0"
+TEST_XLA_FLAGS = ("--xla_backend_optimization_level=0", "--xla_cpu_use_fusion_emitters=false")
 
 
 def pytest_configure(config):
     config.addinivalue_line("markers", "slow: a check that takes tens of seconds (deselect with -m 'not slow')")
-    if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):  # before JAX starts its backend
-        os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {TEST_XLA_FLAGS}".strip()
+    for flag in TEST_XLA_FLAGS:  # before JAX starts its backend
+        if flag.split("=")[0] not in os.environ.get("XLA_FLAGS", ""):
+            os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {flag}".strip()
     if "JAX_COMPILATION_CACHE_DIR" not in os.environ:  # the controller (or a plain run): the workers inherit it
         config.jaxav_cache = tempfile.mkdtemp(prefix="jaxav-tests-jax-cache-")
         os.environ["JAX_COMPILATION_CACHE_DIR"] = config.jaxav_cache

@@ -36,9 +36,11 @@ def test_executed_collision_rate_stays_within_the_bound():
     scenes = jax.vmap(lambda k: sample(k, dense))(jax.random.split(jax.random.key(11), EPISODES))
     keys = jax.random.split(jax.random.key(12), EPISODES)
     risk_bound = jnp.full(EPISODES, cl.risk_bound_of(planner.p_safe))
-    # 24 episodes of 80 steps run longer than they compile: XLA's full optimisation, not the suite's lowest (conftest).
+    # 24 episodes of 80 steps run longer than they compile: XLA's full optimisation and its own fusion emitters, as a
+    # user's rollout runs, not the suite's settings for compile time (conftest: with the elemental emitters, erf may
+    # round above 1 and a judged risk 1/2 (1 - erf) to -6e-8).
     run = cl.make_rollout(cfg, perceive).local.lower(keys, scenes, risk_bound).compile(
-        {"xla_backend_optimization_level": 2})
+        {"xla_backend_optimization_level": 2, "xla_cpu_use_fusion_emitters": True})
     ep = run(keys, scenes, risk_bound)
     check_episodes(ep, cfg)
     savable = np.asarray(ep.savable)
