@@ -4,6 +4,7 @@ configuration errors, ``python -m eval compare`` and ``python -m eval scene``.""
 
 import csv
 import dataclasses
+import functools
 import json
 import os
 
@@ -18,10 +19,43 @@ from jaxav.closed_loop.perceive import make_perceive
 from jaxav.config import load_config
 
 PNG = b"\x89PNG\r\n\x1a\n"
+MAKE_ROLLOUT = rollout.make_rollout  # the library's (shared_rollouts patches the name)
+
+
+@functools.cache
+def ground_truth_perceive(cfg):
+    """``make_perceive(cfg)`` of a model-free mode, one per configuration for the module."""
+    return make_perceive(cfg)
+
+
+@functools.cache
+def shared_rollout(cfg, perceive):
+    """``rollout.make_rollout(cfg, perceive)``, one per configuration and perception for the
+    module: each is traced and lowered once (seconds), not once per ``main`` call."""
+    return MAKE_ROLLOUT(cfg, perceive)
+
+
+@pytest.fixture
+def shared_rollouts():
+    """``run_sweep`` builds its perception and rollouts on every call; here the four
+    ``main`` calls of the main job's test share those of their configuration (and the
+    next test the first of them). The same functions as rebuilt ones: that a rebuilt
+    rollout lowers to the same text (what makes a started-again run find its chunks by
+    name) is ``test_the_computation_of_a_chunk_changes_with_what_the_episodes_compute_only``'s."""
+    def perceive(cfg, model=None, surrogate=None):
+        if model is None and surrogate is None:
+            return ground_truth_perceive(cfg)
+        return make_perceive(cfg, model=model, surrogate=surrogate)
+
+    with pytest.MonkeyPatch.context() as patch:  # apart from the test's own monkeypatch, which it undoes
+        patch.setattr(sweep, "make_perceive", perceive)
+        patch.setattr(rollout, "make_rollout", shared_rollout)
+        yield
 
 
 @pytest.mark.slow
-def test_closed_loop_main_job_writes_the_tables_and_figures_and_resumes(tmp_path, capsys, monkeypatch):
+def test_closed_loop_main_job_writes_the_tables_and_figures_and_resumes(tmp_path, capsys, monkeypatch,
+                                                                        shared_rollouts):
     assert main(["--config", "configs/eval/tiny.py", "--out", str(tmp_path)]) == 0
     out = capsys.readouterr().out
     assert "| set | planner | succ_1 %" in out and "| t1 | pu_rrt |" in out and "| t4 | cl_rrt |" in out
@@ -103,10 +137,10 @@ def test_chunk_files_are_named_by_the_computation_and_its_inputs():
 def test_the_computation_of_a_chunk_changes_with_what_the_episodes_compute_only():
     cfg = load_config("configs/eval/tiny.py")
     keys, scenarios = jax.tree.map(lambda x: x[:cfg.chunk], sweep.sample_set(cfg, 0))
-    perceive = make_perceive(cfg.loop.perception)
+    perceive = ground_truth_perceive(cfg.loop.perception)
 
-    def computation(planner):
-        return rollout.make_rollout(dataclasses.replace(cfg.loop, planner=planner), perceive).stablehlo(keys, scenarios)
+    def computation(planner):  # each planner's rollout built anew (the first may be the main job's: the same)
+        return shared_rollout(dataclasses.replace(cfg.loop, planner=planner), perceive).stablehlo(keys, scenarios)
 
     first = computation(cfg.planners[0])
     assert "loc(" not in first and "stablehlo." in first  # no source locations: comments and line numbers do not count
