@@ -7,7 +7,11 @@ the same rollout in a test and in the subprocess of another); XLA's persistent c
 shared by the xdist workers and the subprocesses that tests start (through
 ``JAX_COMPILATION_CACHE_DIR`` in their environment), kept in the run's own temporary
 folder, removed at its end, so a run never reads another run's entries (a cache the
-caller names in ``JAX_COMPILATION_CACHE_DIR`` is used as it is).
+caller names in ``JAX_COMPILATION_CACHE_DIR`` is used as it is). It keeps every program,
+the small kernels of operations run one by one too (``MIN_CACHED_COMPILE_S``): each
+worker compiles hundreds of them, most of them the other worker's as well, and loading
+one costs less than compiling it (six test files on two workers: 91 s of CPU time with
+only programs of 0.5 s or more kept, 80 s with all).
 
 The suite's time is mostly compilation, so its programs are compiled for compile time
 (``TEST_XLA_FLAGS``, each unless the caller's ``XLA_FLAGS`` set that flag): at XLA's lowest
@@ -32,7 +36,7 @@ import pytest
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 KITTI_ROOT = ROOT.parent / "shared" / "data" / "kitti" / "training"
-MIN_CACHED_COMPILE_S = 0.5  # smaller programs compile faster than they load
+MIN_CACHED_COMPILE_S = 0.0  # s, programs that took less to compile are not kept
 TEST_XLA_FLAGS = ("--xla_backend_optimization_level=0", "--xla_cpu_use_fusion_emitters=false")
 
 
