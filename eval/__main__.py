@@ -4,7 +4,9 @@
   planners of the config (PU-RRT, CC-RRT, CL-RRT) on its scenario sets with the shipped
   detector in the loop, the paper's Table I and the beyond-paper metrics printed and
   written to ``--out`` (``table.md``, ``results.json``, ``results.csv``, figures);
-  ``--config configs/eval/sweep.py`` is the large surrogate sweep.
+  ``--config configs/eval/sweep.py`` is the large surrogate sweep. Started as several
+  processes with ``JAX_COORDINATOR_ADDRESS``, ``JAX_NUM_PROCESSES`` and ``JAX_PROCESS_ID``
+  set, they are one run over all their devices (``jaxav.multihost``); process 0 writes.
 - ``python -m eval compare A B``: two closed-loop outputs (``results.json`` of each
   ``--out``) side by side, e.g. the detector against the surrogate on the same scenarios.
 - ``python -m eval detector ...``: the detection evaluation (``eval/detector.py``).
@@ -33,7 +35,7 @@ import time
 import jax
 import numpy as np
 
-from jaxav import checkpoint, files
+from jaxav import checkpoint, files, multihost
 from jaxav.config import ConfigError, apply_overrides, load_config
 from jaxav.perception.surrogate import SurrogateError
 
@@ -52,11 +54,14 @@ def closed_loop(argv: list[str]) -> int:
     parser.add_argument("--out", default="out/closed_loop", help="folder for the tables and figures")
     args = parser.parse_args(argv)
     try:
+        multihost.initialize_from_env()  # one process, or several as one run (jaxav.multihost)
         cfg = apply_overrides(load_config(args.config, sweep.EvalConfig), args.set)
         start = time.perf_counter()
         results = sweep.run_sweep(cfg, args.model, args.out)
     except (ConfigError, checkpoint.CheckpointError, SurrogateError) as e:
         parser.error(str(e))
+    if not multihost.is_main():
+        return 0
     out = pathlib.Path(args.out)
     print((out / "table.md").read_text())
     print(json.dumps({"out": str(out), "wall_s": round(time.perf_counter() - start, 1),

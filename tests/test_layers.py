@@ -7,7 +7,7 @@ import pathlib
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
-FOUNDATION = {"jaxav.config", "jaxav.files", "jaxav.geometry", "jaxav.checkpoint"}
+FOUNDATION = {"jaxav.config", "jaxav.files", "jaxav.geometry", "jaxav.checkpoint", "jaxav.multihost"}
 # Each unit (a jaxav package, a foundation module, a command-line package) and the units
 # it may import besides itself. Read top to bottom, it is the stack.
 ALLOWED = {
@@ -15,6 +15,7 @@ ALLOWED = {
     "jaxav.files": set(),
     "jaxav.geometry": set(),
     "jaxav.checkpoint": {"jaxav.config"},
+    "jaxav.multihost": {"jaxav.config"},
     "jaxav.datatypes": FOUNDATION,
     "jaxav.sim": FOUNDATION | {"jaxav.datatypes"},
     "jaxav.data": FOUNDATION | {"jaxav.datatypes", "jaxav.sim"},

@@ -1,8 +1,8 @@
-"""The two checks that need several devices, in one subprocess with two forced host
-devices: a training step sharded over both (batch split, state replicated) against the
-plain one-device step, and ``make_rollout`` over a two-device mesh (``shard_map``)
-against one device. The subprocess writes both results to an ``.npz`` that this
-process compares."""
+"""The check that needs several devices of one process, in a subprocess with two forced
+host devices: a training step sharded over both (batch split, state replicated) against
+the plain one-device step. The subprocess writes both results to an ``.npz`` that this
+process compares. A rollout over a mesh of several devices (of two processes) is
+``tests/test_multihost.py``'s."""
 
 import os
 import pathlib
@@ -23,12 +23,7 @@ SCRIPT = textwrap.dedent("""
     import jax
     import numpy as np
 
-    from jaxav.closed_loop.perceive import PerceptionConfig, make_perceive
-    from jaxav.closed_loop.rollout import ClosedLoopConfig, make_rollout
     from jaxav.data import dataset
-    from jaxav.planning.config import PlannerConfig
-    from jaxav.sim.env import EnvConfig
-    from jaxav.sim.scenario import sample
     from train import config, schedule, step as S
 
     assert len(jax.devices()) == 2, jax.devices()
@@ -53,17 +48,6 @@ SCRIPT = textwrap.dedent("""
         for i, leaf in enumerate(jax.tree.leaves(new.params)):
             out[f"train/{name}/param/{i}"] = np.asarray(leaf)
 
-    # Closed-loop episodes.
-    loop = ClosedLoopConfig(env=EnvConfig(max_steps=20), perception=PerceptionConfig(mode="ground_truth"),
-                            planner=PlannerConfig(max_iterations=40, max_nodes=800), replan_every=10)
-    perceive = make_perceive(loop.perception)
-    k_scene, k_episode = jax.random.split(jax.random.key(0))
-    scenarios = jax.jit(jax.vmap(lambda k: sample(k, loop.env.scenario)))(jax.random.split(k_scene, 4))
-    keys = jax.random.split(k_episode, 4)
-    for name, devices in (("mesh", jax.devices()), ("single", jax.devices()[:1])):
-        episodes = make_rollout(loop, perceive, devices=devices)(keys, scenarios)
-        for path, leaf in jax.tree_util.tree_flatten_with_path(episodes)[0]:
-            out[f"rollout/{name}/" + jax.tree_util.keystr(path)] = np.asarray(leaf)
     np.savez(sys.argv[1], **out)
 """)
 
@@ -94,13 +78,3 @@ def test_a_training_step_on_two_devices_is_the_one_device_step(results):
             np.testing.assert_allclose(two[name], one[name], rtol=1e-4, atol=1e-6, err_msg=name)
         elif name.startswith("param/"):
             np.testing.assert_allclose(two[name], one[name], atol=1e-5, err_msg=name)
-
-
-@pytest.mark.slow
-def test_a_rollout_over_a_two_device_mesh_matches_one_device(results):
-    mesh, single = _part(results, "rollout/mesh/"), _part(results, "rollout/single/")
-    assert mesh.keys() == single.keys() and mesh[".status"].shape[0] == 4
-    for name in (".status", ".collided", ".reached"):
-        np.testing.assert_array_equal(mesh[name], single[name], err_msg=name)
-    for name in mesh:
-        np.testing.assert_allclose(mesh[name], single[name], atol=1e-5, rtol=1e-5, err_msg=name)

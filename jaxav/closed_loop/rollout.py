@@ -41,9 +41,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from flax import struct
-from jax.sharding import Mesh, PartitionSpec
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from jaxav import files, geometry
+from jaxav import files, geometry, multihost
 from jaxav.closed_loop.perceive import PerceptionConfig, remember
 from jaxav.config import check_fields
 from jaxav.datatypes import ObstacleBelief, Road
@@ -450,7 +450,10 @@ def make_rollout(cfg: ClosedLoopConfig, perceive: Perceive, devices: list | None
     groups one after another; with several ``devices`` (default ``jax.devices()``) the
     batch, a multiple of ``len(devices) * group_size``, is split over a mesh with one
     axis ``"batch"``. The scenarios are an argument, not part of the compiled function:
-    scenario sets of one shape share one compilation."""
+    scenario sets of one shape share one compilation. Devices of several processes
+    (``jaxav.multihost``: ``jax.devices()`` after ``initialize_from_env``) make one global
+    mesh: every process passes the whole batch, computes its shards and gets every
+    episode back (``multihost.across_processes``)."""
     episode = make_episode(cfg, perceive)
 
     def local(keys: jax.Array, scenarios: Scenario, risk_bound: jax.Array) -> Episodes:
@@ -470,4 +473,6 @@ def make_rollout(cfg: ClosedLoopConfig, perceive: Perceive, devices: list | None
         # check_vma=False: the planner's loops start from constant (unvarying) carries.
         run = jax.jit(jax.shard_map(local, mesh=mesh, in_specs=(batch, batch, batch), out_specs=batch,
                                     check_vma=False))
+        if multihost.spans_processes(devices):
+            run = multihost.across_processes(run, NamedSharding(mesh, batch))
     return Rollout(run=run, local=one_device, multiple=len(devices) * cfg.group_size, p_safe=cfg.planner.p_safe)

@@ -42,7 +42,7 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm import tqdm
 
-from jaxav import checkpoint, files
+from jaxav import checkpoint, files, multihost
 from jaxav.closed_loop import outcomes, rollout
 from jaxav.closed_loop.perceive import make_perceive
 from jaxav.config import ConfigError, check_fields
@@ -176,9 +176,15 @@ def _layout(tree) -> list[tuple]:
 
 def run_sweep(cfg: EvalConfig, model_dir: str | pathlib.Path | None, out: str | pathlib.Path,
         progress: bool = True) -> dict:
-    """Runs the evaluation (module docstring) and writes its outputs under ``out``."""
-    out = files.output_dir(out, "--out")
-    files.output_dir(out / "chunks", "--out")  # before the first chunk is computed
+    """Runs the evaluation (module docstring) and writes its outputs under ``out``. In a
+    run over several processes (``jaxav.multihost``) every chunk is one computation over
+    all their devices; process 0 alone reads and writes ``out`` (the others need no
+    access to it), and every process returns the same results."""
+    main = multihost.is_main()  # the process that reads and writes the files (module docstring)
+    out = pathlib.Path(out)
+    if main:
+        files.output_dir(out, "--out")
+        files.output_dir(out / "chunks", "--out")  # before the first chunk is computed
     model, surrogate = load_perception_inputs(cfg, model_dir)
     perceive = make_perceive(cfg.loop.perception, model=model, surrogate=surrogate)
     sets = [sample_set(cfg, i) for i in range(len(cfg.sets))]
@@ -187,7 +193,7 @@ def run_sweep(cfg: EvalConfig, model_dir: str | pathlib.Path | None, out: str | 
     figure_set = cfg.figure_set or cfg.sets[-1].name
     kept: dict[str, list] = {}  # planner -> (episodes, wall) of each set, for the pooled rows
     drawn: dict[str, rollout.Episodes] = {}  # the first episode of figure_set, per planner
-    bar = tqdm(total=len(runs) * cfg.episodes, unit="episode", disable=not progress, desc="closed loop")
+    bar = tqdm(total=len(runs) * cfg.episodes, unit="episode", disable=not (progress and main), desc="closed loop")
     rollouts: dict[PlannerConfig, rollout.Rollout] = {}
     for label, planner, index, chunk_label in runs:
         name = cfg.sets[index].name
@@ -202,16 +208,19 @@ def run_sweep(cfg: EvalConfig, model_dir: str | pathlib.Path | None, out: str | 
         for c in range(0, cfg.episodes, cfg.chunk):
             part = jax.tree.map(lambda x: x[c:c + cfg.chunk], sets[index])
             path = out / chunk_path(name, chunk_label, c, *part, planner.p_safe, computation)
-            saved = saved_chunk(path, expected, bar.write)
-            if saved is not None:
-                ep, extra = saved
+            saved = saved_chunk(path, expected, bar.write) if main else None
+            if multihost.broadcast_from_main(np.asarray(saved is not None)):  # every process takes one branch
+                blank = (jax.tree.map(lambda s: np.zeros(s.shape, s.dtype), expected), np.float64(0))
+                ep, chunk_wall = multihost.broadcast_from_main((saved[0], np.float64(saved[1]["wall_s"]))
+                                                               if main else blank)
             else:
                 start = time.perf_counter()
                 ep = jax.tree.map(np.asarray, run(*part, p_safe=planner.p_safe))
-                extra = {"wall_s": time.perf_counter() - start}
-                rollout.save_episodes(path, ep, **extra)
+                chunk_wall = time.perf_counter() - start
+                if main:
+                    rollout.save_episodes(path, ep, wall_s=chunk_wall)
             chunks.append(ep)
-            wall += extra["wall_s"]
+            wall += float(chunk_wall)
             bar.set_postfix_str(f"{name} {label}")
             bar.update(cfg.chunk)
         ep = _concatenate(chunks)
@@ -226,6 +235,8 @@ def run_sweep(cfg: EvalConfig, model_dir: str | pathlib.Path | None, out: str | 
             wall = sum(w for _, w in kept[planner.name])
             results.setdefault(POOLED, {})[planner.name] = _summary(ep, planner, wall, cfg)
     bar.close()
+    if not main:
+        return results
     write_outputs(cfg, results, out, paired_rows(cfg, kept))
     from jaxav.closed_loop import figures  # matplotlib only when drawing
 
