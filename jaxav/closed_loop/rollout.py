@@ -300,12 +300,15 @@ def cycle_problem(scenario: Scenario, belief: ObstacleBelief, risk_bound: jax.Ar
 def stop_lane_of(problem: Problem, path: Path, cfg: ClosedLoopConfig) -> jax.Array:
     """``[]`` m: the centre line the stopping manoeuvre of a cycle returns to
     (``stopping.choose_stop_lane``), from where the stop would start: the last waypoint
-    of ``path`` (its state, covariance and time), or the ego now without a path."""
+    of ``path`` (its state, covariance and time), or the ego now without a path; judged
+    at the braking the closed loop drives too (``cfg.stop_decel``) where neither stop
+    passes the planner's check."""
     last = jnp.maximum(path.length - 1, 0)
     has_path = path.length > 0
     state = jnp.where(has_path, path.states[last], problem.ego_state)
     cov = jnp.where(has_path, path.covs[last], problem.ego_cov)
-    return choose_stop_lane(state, cov, jnp.where(has_path, path.time[last], 0.0), problem, cfg.planner)
+    return choose_stop_lane(state, cov, jnp.where(has_path, path.time[last], 0.0), problem, cfg.planner,
+                            driven_decel=cfg.stop_decel)
 
 
 def make_episode(cfg: ClosedLoopConfig, perceive: Perceive) -> Callable[[jax.Array, Scenario, jax.Array], Episodes]:

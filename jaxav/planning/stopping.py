@@ -28,7 +28,8 @@ car at 9 m/s). It is used twice, with one rule:
    from the state now), braking harder than the check assumed
    (``ClosedLoopConfig.stop_decel``, the vehicle's full 6 m/s^2 against the planner's
    4): the margin for what the check does not see (perception that changed since the
-   node was planned, the tracker's lag).
+   node was planned, the tracker's lag). Where neither stop passes the check, the
+   lane is chosen by the same test at the braking that is driven.
 
 What the check assumes of the others (the responsibility rule of a car ahead): a
 vehicle behind the ego in its lane at the node (wholly behind its rear, lateral
@@ -57,6 +58,8 @@ commit dfec76b ran into one at 13 m/s.)
 """
 
 from __future__ import annotations
+
+import dataclasses
 
 import jax
 import jax.numpy as jnp
@@ -222,20 +225,33 @@ def stop_ok(risk: jax.Array, free: jax.Array, spent: jax.Array, bound: jax.Array
 
 
 def choose_stop_lane(state: jax.Array, cov: jax.Array, time: jax.Array, problem: Problem,
-                     cfg: PlannerConfig) -> jax.Array:
+                     cfg: PlannerConfig, driven_decel: float | None = None) -> jax.Array:
     """``[]`` m: the centre line a stop from ``state [4]`` (pose covariance ``cov``,
     ``time`` s after ``problem``'s beliefs) returns to: the first of its ``stop_lanes``
-    whose stop passes ``stop_checks`` and the chance constraint, else the one with the
-    lower largest risk among those whose stop is free of the nominal boxes (among both
-    when neither is: the stop that hits least surely, not the lane of the centre by
-    default). What the closed loop
-    drives when a path ends or there is none (``jaxav.closed_loop.rollout.track``),
-    by the rule every node of the tree was checked with."""
+    whose stop passes ``stop_checks`` and the chance constraint; where neither does at
+    ``cfg.stop_decel`` (an obstacle perceived late, closer than the checked braking
+    needs), the first that passes braking at ``driven_decel`` (the harder braking the
+    closed loop drives, ``ClosedLoopConfig.stop_decel``; default: the same); else the
+    one with the lower largest risk at ``driven_decel`` among those whose stop is free
+    of the nominal boxes (among both when neither is: the stop that hits least surely,
+    not the lane of the centre by default). Without the second test a car first seen
+    22 m ahead at 13 m/s (21 m of braking at 4 m/s^2, 14 m at 6) sent the ego across
+    into the next lane, into a car there, where braking in its lane stopped in time
+    (sweep at commit a575a3c, t3/51 and t3/222). What the closed loop drives when a
+    path ends or there is none (``jaxav.closed_loop.rollout.track``), by the rule every
+    node of the tree was checked with."""
     obs = problem.obstacles
     keep, obstacle_cov = risk_lib.kept_obstacles(obs, cfg), risk_lib.obstacle_covariance(obs, cfg)
     prediction = prediction_lib.predict(obs, keep, cfg)
-    risk, free = stop_checks(state, cov, time, problem.ego_half_extent, problem, obstacle_cov, keep, cfg, prediction)
-    ok = stop_ok(risk, free, jnp.asarray(0.0), problem.risk_bound, cfg)
+
+    def judged(c):
+        risk, free = stop_checks(state, cov, time, problem.ego_half_extent, problem, obstacle_cov, keep, c, prediction)
+        return risk, free, stop_ok(risk, free, jnp.asarray(0.0), problem.risk_bound, c)
+
+    _, _, checked = judged(cfg)
+    driven = cfg if driven_decel is None else dataclasses.replace(cfg, stop_decel=driven_decel)
+    risk, free, hard = judged(driven)
     worst = jnp.where(free | ~jnp.any(free), jnp.max(risk, -1), jnp.inf)
-    choice = jnp.where(jnp.any(ok), jnp.argmax(ok), jnp.argmin(worst))
+    choice = jnp.where(jnp.any(checked), jnp.argmax(checked), jnp.where(jnp.any(hard), jnp.argmax(hard),
+                                                                         jnp.argmin(worst)))
     return stop_lanes(state, problem.road)[choice]

@@ -94,6 +94,22 @@ def test_when_neither_stop_is_free_the_one_that_hits_less_surely_is_driven():
         assert got == pytest.approx(want * LANE), (near, far)
 
 
+def test_a_car_seen_late_is_braked_for_in_lane_when_the_driven_braking_stops_in_time():
+    """At 13 m/s a stopped car 22 m ahead in the ego's lane (17.6 m to its rear) is closer
+    than the checked stop needs (21 m at 4 m/s^2) but not than the driven one (14 m at
+    6 m/s^2); the lane across the nearer line has a stopped car 6 m ahead. Neither stop
+    passes the check, and the stop driven is the one in lane at the driven braking, not
+    the swerve into the next lane. Oracle: the braking distances v^2 / (2 a)."""
+    state = (0.0, 1.5 * LANE - 0.15, 0.0, 13.0)
+    problem = make_problem([(21.8, 1, 0.0), (6.3, 0, 0.0)])
+    gap = 21.8 - 2.0 - 2.25
+    assert 13.0**2 / (2 * CFG.stop_decel) > gap > 13.0**2 / (2 * 6.0)
+    assert not bool(_both(problem, state)[1].any())
+    assert bool(_both(problem, state, dataclasses.replace(CFG, stop_decel=6.0))[1][0])
+    got = float(stopping.choose_stop_lane(jnp.asarray(state), problem.ego_cov, 0.0, problem, CFG, driven_decel=6.0))
+    assert got == pytest.approx(1.5 * LANE)
+
+
 def test_a_stopped_car_within_the_braking_distance_fails_the_check_and_beyond_it_passes():
     state = (0.0, 1.5 * LANE, 0.0, 12.0)  # 18 m to stop at 4 m/s^2
     near = make_problem([(15.0, 1, 0.0)])
