@@ -248,9 +248,10 @@ def choose_stop_lane(state: jax.Array, cov: jax.Array, time: jax.Array, problem:
         risk, free = stop_checks(state, cov, time, problem.ego_half_extent, problem, obstacle_cov, keep, c, prediction)
         return risk, free, stop_ok(risk, free, jnp.asarray(0.0), problem.risk_bound, c)
 
-    _, _, checked = judged(cfg)
-    driven = cfg if driven_decel is None else dataclasses.replace(cfg, stop_decel=driven_decel)
-    risk, free, hard = judged(driven)
+    risk, free, checked = judged(cfg)
+    hard = checked
+    if driven_decel is not None:
+        risk, free, hard = judged(dataclasses.replace(cfg, stop_decel=driven_decel))
     worst = jnp.where(free | ~jnp.any(free), jnp.max(risk, -1), jnp.inf)
     choice = jnp.where(jnp.any(checked), jnp.argmax(checked), jnp.where(jnp.any(hard), jnp.argmax(hard),
                                                                          jnp.argmin(worst)))
