@@ -253,6 +253,5 @@ def choose_stop_lane(state: jax.Array, cov: jax.Array, time: jax.Array, problem:
     if driven_decel is not None:
         risk, free, hard = judged(dataclasses.replace(cfg, stop_decel=driven_decel))
     worst = jnp.where(free | ~jnp.any(free), jnp.max(risk, -1), jnp.inf)
-    choice = jnp.where(jnp.any(checked), jnp.argmax(checked), jnp.where(jnp.any(hard), jnp.argmax(hard),
-                                                                         jnp.argmin(worst)))
+    choice = jnp.select([jnp.any(checked), jnp.any(hard)], [jnp.argmax(checked), jnp.argmax(hard)], jnp.argmin(worst))
     return stop_lanes(state, problem.road)[choice]
