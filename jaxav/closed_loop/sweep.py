@@ -210,9 +210,9 @@ def run_sweep(cfg: EvalConfig, model_dir: str | pathlib.Path | None, out: str | 
             path = out / chunk_path(name, chunk_label, c, *part, planner.p_safe, computation)
             saved = saved_chunk(path, expected, bar.write) if main else None
             if multihost.broadcast_from_main(np.asarray(saved is not None)):  # every process takes one branch
-                blank = (jax.tree.map(lambda s: np.zeros(s.shape, s.dtype), expected), np.float64(0))
-                ep, chunk_wall = multihost.broadcast_from_main((saved[0], np.float64(saved[1]["wall_s"]))
-                                                               if main else blank)
+                mine = ((saved[0], np.float64(saved[1]["wall_s"])) if main else  # the others' values are ignored
+                        (jax.tree.map(lambda s: np.zeros(s.shape, s.dtype), expected), np.float64(0)))
+                ep, chunk_wall = multihost.broadcast_from_main(mine)
             else:
                 start = time.perf_counter()
                 ep = jax.tree.map(np.asarray, run(*part, p_safe=planner.p_safe))
