@@ -7,8 +7,9 @@ wall time of each. A benchmark that fails is recorded with its error and the oth
 still run; once ``--budget-s`` has passed, the benchmarks not yet started are listed
 under ``skipped`` instead of run (the budget is checked between benchmarks, not
 within one). Progress (each benchmark's start, wall time and the time left) goes to
-stderr. The defaults are sized for one GPU in about 10 minutes in total (not yet
-measured on one: no GPU has been available; on the 2-core CPU they take longer).
+stderr. Each benchmark runs at its own defaults unless ``--with`` says otherwise;
+whether they fit 10 minutes on one GPU is not measured (no GPU has been available),
+and on the 2-core CPU they take longer than that.
 """
 
 from __future__ import annotations
