@@ -38,7 +38,7 @@ from flax import nnx
 from jaxav.config import check_fields
 from jaxav.data.dataset import DataConfig
 from jaxav.datatypes import ObstacleBelief, belief_from_boxes, pack_nearest
-from jaxav.geometry import rotation_2d, world_boxes_to_frame
+from jaxav.geometry import rotation_2d, transform_poses, world_boxes_to_frame
 from jaxav.perception import surrogate as surrogate_lib
 from jaxav.perception.metrics import FrameDetections
 from jaxav.perception.model import PointRCNN, detect
@@ -68,7 +68,9 @@ class PerceptionConfig:
     position_std: float = 0.3  # ground_truth: m, isotropic centre std
     extent_std: float = 0.1  # ground_truth: m, boundary std
     association_radius: float = 2.5  # m, a detection takes the velocity of a true vehicle this close
-    memory: float = 1.0  # s an earlier belief that no current one holds is kept (remember; 0: none)
+    memory: float = 1.0  # s an earlier belief that no current one holds is kept while the sensor sees its place
+    # whole (remember, in_full_view; 0: none) ...
+    blind_memory: float = 2.0  # s ... and while its box lies across the views' seam or beyond their range
 
     def __post_init__(self):
         check_fields(self, [
@@ -79,6 +81,7 @@ class PerceptionConfig:
             (self.neighbours > 0, "neighbours", "must be positive"),
             (self.association_radius >= 0.0, "association_radius", "must be >= 0"),
             (self.memory >= 0.0, "memory", "must be >= 0"),
+            (self.blind_memory >= self.memory, "blind_memory", f"must be >= memory={self.memory}"),
         ])  # fmt: skip
 
 
@@ -161,25 +164,49 @@ def belief_from_detections(
     return pack_nearest(belief, cfg.num_obstacles, ego_pose[:2])
 
 
-def remember(current: ObstacleBelief, previous: ObstacleBelief, elapsed: jax.Array | float, ego_xy: jax.Array,
+def in_full_view(belief: ObstacleBelief, ego_pose: jax.Array, cfg: PerceptionConfig) -> jax.Array:
+    """``[K]`` bool: the box of each belief lies wholly inside one sensor view's crop
+    (``view_poses`` of the ego at ``ego_pose [3]``; ahead of the view's sensor and within
+    ``cfg.point_range`` in its frame), where the detector sees the whole vehicle. A box
+    across the views' seam beside the ego is cut in two by the crops, and one beyond
+    the range is not scanned: a miss there is no evidence that the vehicle is gone."""
+    (x_lo, y_lo), (x_hi, y_hi) = cfg.point_range[:2], cfg.point_range[3:5]
+
+    def inside(pose):
+        rel = transform_poses(jnp.concatenate([belief.centre, belief.yaw[:, None]], -1), pose)
+        c, s = jnp.abs(jnp.cos(rel[:, 2])), jnp.abs(jnp.sin(rel[:, 2]))
+        reach_x = c * belief.half_extent[:, 0] + s * belief.half_extent[:, 1]
+        reach_y = s * belief.half_extent[:, 0] + c * belief.half_extent[:, 1]
+        return ((rel[:, 0] - reach_x >= max(x_lo, 0.0)) & (rel[:, 0] + reach_x <= x_hi)
+                & (rel[:, 1] - reach_y >= y_lo) & (rel[:, 1] + reach_y <= y_hi))
+
+    return jnp.any(jax.vmap(inside)(view_poses(ego_pose, cfg)), axis=0)
+
+
+def remember(current: ObstacleBelief, previous: ObstacleBelief, elapsed: jax.Array | float, ego_pose: jax.Array,
              cfg: PerceptionConfig) -> ObstacleBelief:
     """The beliefs of a cycle: this frame's ``current [K]`` and those of the ``previous``
     cycle's beliefs ``[K]`` (``elapsed`` s ago) that no current belief holds, as a
     tracker coasts a track through missed detections: each moved on with its velocity,
     its ``age`` grown by ``elapsed`` (the planner's prediction variance counts from when
     it was perceived, ``risk.pose_checks``), kept while its age is at most
-    ``cfg.memory`` s. A current belief holds a previous one when its centre lies within
-    ``cfg.association_radius`` of the moved centre. Packed nearest to ``ego_xy [2]``
-    first into ``K`` slots (``pack_nearest``). The sensor views' seam beside the ego
-    (``VIEW_YAWS``), occlusion and the detector's misses otherwise make a vehicle the
-    ego was driving beside vanish for a cycle."""
+    ``cfg.memory`` s where the sensor sees its moved box whole (``in_full_view``: a
+    miss there is evidence that it is gone), and at most ``cfg.blind_memory`` s where
+    it does not: across the sensor views' seam beside the ego (``VIEW_YAWS``), where
+    a vehicle driving alongside is cut in two by the crops and missed for seconds, or
+    beyond the range. A current belief holds a previous one when its centre lies
+    within ``cfg.association_radius`` of the moved centre. Packed nearest to the ego at
+    ``ego_pose [3]`` first into ``K`` slots (``pack_nearest``). Occlusion and the
+    detector's misses otherwise make a vehicle vanish for a cycle."""
     centre = previous.centre + previous.velocity * elapsed
     gap = jnp.linalg.norm(centre[:, None, :] - current.centre[None, :, :], axis=-1)  # [K, K]
     held = jnp.any(current.valid[None, :] & (gap <= cfg.association_radius), axis=1)
     age = previous.age + elapsed
-    carried = previous.replace(centre=centre, age=age, valid=previous.valid & ~held & (age <= cfg.memory))
+    moved = previous.replace(centre=centre, age=age)
+    limit = jnp.where(in_full_view(moved, ego_pose, cfg), cfg.memory, cfg.blind_memory)
+    carried = moved.replace(valid=previous.valid & ~held & (age <= limit))
     both = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), current, carried)
-    return pack_nearest(both, current.valid.shape[0], ego_xy)
+    return pack_nearest(both, current.valid.shape[0], ego_pose[:2])
 
 
 def make_perceive(

@@ -3,9 +3,9 @@
 One episode of ``ClosedLoopConfig.env.max_steps`` steps runs ``num_cycles`` planning
 cycles. Each cycle perceives the current ground truth (``jaxav.closed_loop.perceive``),
 keeps the previous cycle's beliefs that this frame does not hold for up to
-``PerceptionConfig.memory`` s (``perceive.remember``: a tracker coasting through
-misses), builds the planning problem from the true ego state (localisation covariance
-``planner.initial_cov``), replans with ``make_replanner`` (keeping the rest of the
+``PerceptionConfig.memory`` s, ``blind_memory`` s where the sensor cannot see them whole
+(``perceive.remember``: a tracker coasting through misses), builds the planning
+problem from the true ego state (localisation covariance ``planner.initial_cov``), replans with ``make_replanner`` (keeping the rest of the
 previous path when it is still better), then tracks the reference path for
 ``replan_every`` steps (0.5 s) of ``jaxav.sim.env.step`` with the controller ``track``
 (without a path, and past the end of one, the ego drives the planner's stopping
@@ -346,7 +346,7 @@ def make_episode(cfg: ClosedLoopConfig, perceive: Perceive) -> Callable[[jax.Arr
 
         def active(state, previous, remembered):
             belief = remember(perceive(k_perceive, state.scenario), remembered, steps * cfg.env.dt,
-                              state.scenario.ego_state[:2], cfg.perception)
+                              state.scenario.ego_state[:3], cfg.perception)
             problem = cycle_problem(state.scenario, belief, risk_bound, cfg)
             result = replan(k_plan, problem, previous)
             # A path that misses the goal is driven at its planned speeds when every node of it
