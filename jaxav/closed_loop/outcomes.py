@@ -14,13 +14,15 @@ Beyond the paper: ``collision_rate`` (1 - ``succ_1``: each trial is one Monte Ca
 of the scenario, the motion noise and the perception), compared with the bound
 ``1 - p_safe`` that the planner's chance constraint promises per waypoint;
 ``min_clearance`` (m, mean over trials of the smallest distance to any vehicle),
-``time_to_goal`` (s, over the arrived trials), ``off_road``, the planning cycles'
-outcomes, and the circumstances of the collisions (over the collided trials):
-``hit_from_behind`` (the vehicle hit had its centre behind the ego's: the traffic ran
-into the ego), ``hit_unperceived`` (the last cycle's beliefs did not hold it),
-``hit_on_fallback`` / ``hit_without_path`` (the cycle of the collision tracked a path
-that misses the goal / had no path because its start violated a constraint) and
-``hit_first_cycle`` (within the first cycle).
+``time_to_goal`` (s, over the arrived trials), ``off_road``, the plans' outcomes
+(``cycles_*``, over the cycles that planned; ``cycles_triggered``: planned early, the
+rest of the last plan having failed its re-check against a newer frame), and the
+circumstances of the collisions (over the collided trials): ``hit_from_behind`` (the
+vehicle hit had its centre behind the ego's: the traffic ran into the ego),
+``hit_unperceived`` (the last cycle's beliefs did not hold it), ``hit_on_fallback`` /
+``hit_without_path`` (the plan driven at the collision was a path that misses the goal
+/ had no path because its start violated a constraint) and ``hit_first_cycle`` (while
+driving the first plan).
 
 Fault (``rollout.fault_of``): each episode's start is tested by the escape oracle
 (``jaxav.sim.escape``); ``unavoidable_start`` is the share of starts no escape
@@ -82,7 +84,9 @@ def episode_outcomes(ep: Episodes, p_safe: float, dt: float) -> dict[str, np.nda
     risk = np.where(executed, np.asarray(ep.risk), 0.0)
     steps = np.maximum(executed.sum(1), 1)
     status = np.asarray(ep.status)
-    cycle = (steps - 1) // (executed.shape[1] // status.shape[1])  # the planning cycle of the last step taken
+    cycle = (steps - 1) // (executed.shape[1] // status.shape[1])  # the cycle of the last step taken
+    index = np.arange(status.shape[1])
+    last_plan = np.max(np.where((status >= 0) & (index <= cycle[:, None]), index, 0), 1)  # the plan it drove
     succ_1 = ~np.asarray(ep.collided)
     succ_2 = succ_1 & np.asarray(ep.reached)
     max_risk = risk.max(1)
@@ -101,8 +105,8 @@ def episode_outcomes(ep: Episodes, p_safe: float, dt: float) -> dict[str, np.nda
         "reached": np.asarray(ep.reached),
         "hit_from_behind": np.asarray(ep.contact)[:, 0] < 0.0,
         "hit_unperceived": ~np.asarray(ep.contact_perceived),
-        "last_status": status[np.arange(status.shape[0]), cycle],
-        "last_cycle": cycle,
+        "last_status": status[np.arange(status.shape[0]), last_plan],
+        "last_plan": last_plan,
         "savable": np.asarray(ep.savable),
         "fault": np.asarray(ep.fault),
     }
@@ -130,11 +134,12 @@ def summarize(ep: Episodes, p_safe: float, dt: float) -> dict[str, dict[str, flo
         "hit_unperceived": proportion(o["hit_unperceived"][collided]),
         "hit_on_fallback": proportion(o["last_status"][collided] == PlanResult.FALLBACK),
         "hit_without_path": proportion(o["last_status"][collided] == PlanResult.START_INFEASIBLE),
-        "hit_first_cycle": proportion(o["last_cycle"][collided] == 0),
+        "hit_first_cycle": proportion(o["last_plan"][collided] == 0),
         "cycles_reached": proportion(status[planned] == PlanResult.REACHED),
         "cycles_fallback": proportion(status[planned] == PlanResult.FALLBACK),
         "cycles_start_infeasible": proportion(status[planned] == PlanResult.START_INFEASIBLE),
         "cycles_reused": proportion(np.asarray(ep.reused)[planned]),
+        "cycles_triggered": proportion(np.asarray(ep.triggered)[planned]),
         "unavoidable_start": proportion(~o["savable"]),
         "savable_collision_rate": proportion(collided[o["savable"]]),
         "ego_at_fault": proportion(np.isin(o["fault"], [FAULTS.index(f) for f in EGO_AT_FAULT])[o["savable"]]),

@@ -70,7 +70,8 @@ class PerceptionConfig:
     association_radius: float = 2.5  # m, a detection takes the velocity of a true vehicle this close
     memory: float = 1.0  # s an earlier belief that no current one holds is kept while the sensor sees its place
     # whole (remember, in_full_view; 0: none) ...
-    blind_memory: float = 2.0  # s ... and while its box lies across the views' seam or beyond their range
+    blind_memory: float = 2.0  # s ... and while its box lies across the views' seam or beyond their range,
+    confirm: float = 0.0  # ... once it has been tracked this long (s; 0: every belief, seen once or more)
 
     def __post_init__(self):
         check_fields(self, [
@@ -82,6 +83,7 @@ class PerceptionConfig:
             (self.association_radius >= 0.0, "association_radius", "must be >= 0"),
             (self.memory >= 0.0, "memory", "must be >= 0"),
             (self.blind_memory >= self.memory, "blind_memory", f"must be >= memory={self.memory}"),
+            (self.confirm >= 0.0, "confirm", "must be >= 0"),
         ])  # fmt: skip
 
 
@@ -160,6 +162,7 @@ def belief_from_detections(
         mutual_info=flat(det.mutual_info),
         valid=flat(det.valid & (det.box[..., 0] >= 0.0)),
         age=flat(jnp.zeros_like(det.score)),
+        tracked=flat(jnp.zeros_like(det.score)),
     )
     return pack_nearest(belief, cfg.num_obstacles, ego_pose[:2])
 
@@ -195,17 +198,23 @@ def remember(current: ObstacleBelief, previous: ObstacleBelief, elapsed: jax.Arr
     it does not: across the sensor views' seam beside the ego (``VIEW_YAWS``), where
     a vehicle driving alongside is cut in two by the crops and missed for seconds, or
     beyond the range. A current belief holds a previous one when its centre lies
-    within ``cfg.association_radius`` of the moved centre. Packed nearest to the ego at
+    within ``cfg.association_radius`` of the moved centre; it then carries on the
+    ``tracked`` time of the longest-tracked one it holds, grown by ``elapsed``. Only a
+    belief tracked for ``cfg.confirm`` s is remembered: at a high frame rate a false
+    positive seen in one frame would otherwise be remembered as long as a car (two
+    frames in a row confirm one at 10 Hz with 0.1 s). Packed nearest to the ego at
     ``ego_pose [3]`` first into ``K`` slots (``pack_nearest``). Occlusion and the
     detector's misses otherwise make a vehicle vanish for a cycle."""
     centre = previous.centre + previous.velocity * elapsed
     gap = jnp.linalg.norm(centre[:, None, :] - current.centre[None, :, :], axis=-1)  # [K, K]
-    held = jnp.any(current.valid[None, :] & (gap <= cfg.association_radius), axis=1)
+    pairs = previous.valid[:, None] & current.valid[None, :] & (gap <= cfg.association_radius)
+    held = jnp.any(pairs, axis=1)
+    tracked = jnp.max(jnp.where(pairs, previous.tracked[:, None] + elapsed, 0.0), axis=0)  # [K current]
     age = previous.age + elapsed
     moved = previous.replace(centre=centre, age=age)
     limit = jnp.where(in_full_view(moved, ego_pose, cfg), cfg.memory, cfg.blind_memory)
-    carried = moved.replace(valid=previous.valid & ~held & (age <= limit))
-    both = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), current, carried)
+    carried = moved.replace(valid=previous.valid & ~held & (age <= limit) & (previous.tracked >= cfg.confirm))
+    both = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), current.replace(tracked=tracked), carried)
     return pack_nearest(both, current.valid.shape[0], ego_pose[:2])
 
 

@@ -24,7 +24,7 @@ from jaxav import files, geometry
 from jaxav.closed_loop import rollout
 from jaxav.planning.pu_rrt import make_replanner
 from jaxav.planning.types import Path
-from jaxav.sim import env, traffic
+from jaxav.sim import traffic
 from jaxav.sim.scenario import Scenario
 
 
@@ -35,11 +35,11 @@ class Replay:
     episode: rollout.Episodes  # unbatched
     vehicles: np.ndarray  # [S + 1, V, 7] true boxes at every step, the start first
     valid: np.ndarray  # [V] bool
-    paths: Path  # [C] the path each cycle tracked
-    tree_state: np.ndarray  # [C, N, 4]
+    paths: Path  # [C] the path each cycle tracked (the last plan's, in a cycle that kept it)
+    tree_state: np.ndarray  # [C, N, 4] the tree of that plan
     tree_parent: np.ndarray  # [C, N]
     tree_nodes: np.ndarray  # [C] nodes in use
-    iterations: np.ndarray  # [C] tree samples of each recomputed cycle (as episode.iterations)
+    iterations: np.ndarray  # [C] tree samples of each cycle's plan, 0 where it kept the last (as episode.iterations)
 
 
 def replay(cfg: rollout.ClosedLoopConfig, perceive: rollout.Perceive, key: jax.Array,
@@ -47,7 +47,7 @@ def replay(cfg: rollout.ClosedLoopConfig, perceive: rollout.Perceive, key: jax.A
     """Episode ``key`` from ``scenario`` (unbatched) with its traffic and its cycles' trees."""
     bound = rollout.risk_bound_of(cfg.planner.p_safe)
     episode = jax.jit(rollout.make_episode(cfg, perceive))(key, scenario, bound)
-    steps = cfg.replan_every
+    steps = cfg.check_every
     ego = episode.ego
 
     def move(vehicles, ego_state):  # env.step's traffic update from the executed ego state
@@ -58,20 +58,20 @@ def replay(cfg: rollout.ClosedLoopConfig, perceive: rollout.Perceive, key: jax.A
     _, boxes = jax.lax.scan(move, scenario.vehicles, ego[:-1])
     vehicles = jnp.concatenate([scenario.vehicles.boxes[None], boxes])
     replan = jax.jit(make_replanner(cfg.planner))
-    previous, paths, trees, iterations = Path.empty(cfg.planner.max_path_len), [], [], []
+    previous, tree, paths, trees, iterations = Path.empty(cfg.planner.max_path_len), None, [], [], []
     for c, k_plan in enumerate(rollout.plan_keys(key, cfg)):
-        if int(episode.status[c]) < 0:  # the episode was over
+        status = int(episode.status[c])
+        if status == rollout.SKIPPED:  # the episode was over
             break
-        state = env.EnvState(scenario=scenario.replace(ego_state=ego[c * steps]), key=key, step=jnp.asarray(0),
-                             collided=jnp.asarray(False), off_road=jnp.asarray(False), reached=jnp.asarray(False),
-                             done=jnp.asarray(False), clearance=jnp.asarray(jnp.inf),
-                             distance_travelled=jnp.asarray(0.0))
-        belief = jax.tree.map(lambda x: x[c], episode.beliefs)
-        result = replan(k_plan, rollout.cycle_problem(state.scenario, belief, bound, cfg), previous)
-        previous = result.path
-        paths.append(result.path)
-        trees.append(result.tree)
-        iterations.append(int(result.stats.iterations))
+        planned = 0
+        if status != rollout.KEPT:  # the first cycle always plans
+            belief = jax.tree.map(lambda x: x[c], episode.beliefs)
+            result = replan(k_plan, rollout.cycle_problem(scenario.replace(ego_state=ego[c * steps]), belief, bound,
+                                                          cfg), previous)
+            previous, tree, planned = result.path, result.tree, int(result.stats.iterations)
+        paths.append(previous)
+        trees.append(tree)
+        iterations.append(planned)
     stack = lambda xs: jax.tree.map(lambda *a: np.stack([np.asarray(x) for x in a]), *xs)  # noqa: E731
     tree = stack(trees)
     return Replay(episode=jax.tree.map(np.asarray, episode), vehicles=np.asarray(vehicles),
@@ -80,19 +80,22 @@ def replay(cfg: rollout.ClosedLoopConfig, perceive: rollout.Perceive, key: jax.A
 
 
 def tracking_errors(run: Replay, cfg: rollout.ClosedLoopConfig) -> np.ndarray:
-    """How far the executed ego is from the plan it tracks: for each cycle and each of
-    its ``replan_every`` executed steps ``k``, the executed pose minus the path's waypoint
-    at the same time (``k dt`` after the cycle's start), and the planner's standard
-    deviation for that waypoint (Eq. 17), both in the waypoint's frame (along, across
-    the heading). Returns ``[n, 7]`` rows ``(k, along, across, yaw, sd_along, sd_across,
-    sd_yaw)``; cycles whose path is shorter than ``replan_every`` are left out (the ego
-    then drives the stopping manoeuvre, not a plan)."""
-    rows, steps = [], cfg.replan_every
-    for c in range(len(run.iterations)):
+    """How far the executed ego is from the plan it tracks: for each plan and each of
+    the ``k = 1 .. replan_every`` steps executed on it (fewer when the next plan came
+    earlier), the executed pose minus the path's waypoint at the same time (``k dt``
+    after the plan), and the planner's standard deviation for that waypoint (Eq. 17),
+    both in the waypoint's frame (along, across the heading). Returns ``[n, 7]`` rows
+    ``(k, along, across, yaw, sd_along, sd_across, sd_yaw)``; paths no longer than
+    ``replan_every`` waypoints are left out (the ego then drives the stopping
+    manoeuvre, not a plan)."""
+    rows, steps = [], cfg.check_every
+    status = run.episode.status[:len(run.iterations)]
+    plans = np.flatnonzero(status >= 0)
+    for c, after in zip(plans, list(plans[1:]) + [len(status)]):
         times = run.paths.time[c]
-        if int(run.paths.valid[c].sum()) <= steps:
+        if int(run.paths.valid[c].sum()) <= cfg.replan_every:
             continue
-        k = np.arange(1, steps + 1)
+        k = np.arange(1, min(cfg.replan_every, (after - c) * steps) + 1)
         k = k[(c * steps + k <= int(run.episode.steps)) & (np.abs(times[k] - k * cfg.env.dt) <= 1e-3)]
         waypoints, covs = run.paths.states[c][k, :3], run.paths.covs[c][k]
         errors = jax.vmap(geometry.transform_poses)(run.episode.ego[c * steps + k, :3], waypoints)
@@ -149,7 +152,7 @@ def save_animation(path: str | pathlib.Path, run: Replay, scenario: Scenario, cf
     def frame(step):
         ax.clear()
         ax_risk.clear()
-        cycle = min(step // cfg.replan_every, len(run.tree_nodes) - 1)
+        cycle = min(step // cfg.check_every, len(run.tree_nodes) - 1)
         plot_scenario(ax, scenario.replace(vehicles=scenario.vehicles.replace(valid=jnp.zeros_like(
             scenario.vehicles.valid))))
         draw_boxes(ax, run.vehicles[step][run.valid], "tab:blue", "true vehicles")

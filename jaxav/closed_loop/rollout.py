@@ -44,6 +44,7 @@ from flax import struct
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from jaxav import files, geometry, multihost
+from jaxav.closed_loop import events
 from jaxav.closed_loop.perceive import PerceptionConfig, remember
 from jaxav.config import check_fields
 from jaxav.datatypes import ObstacleBelief, Road
@@ -68,6 +69,7 @@ EGO_AT_FAULT = ("ran_into_ahead", "swung_alongside", "cut_in_front")
 KEPT_LANE_S = 2.0  # s the ego must have kept one lane for a hit not to be its fault
 LANE_TOLERANCE = 0.3  # m the ego box may overhang its lane and still count as keeping it
 STOPPED_SPEED = 0.5  # m/s
+SKIPPED, KEPT = -1, -2  # Episodes.status of a cycle after the episode ended; of one that drove on with the last plan
 
 
 @dataclasses.dataclass(frozen=True)
@@ -78,7 +80,10 @@ class ClosedLoopConfig:
     perception: PerceptionConfig = PerceptionConfig()
     planner: PlannerConfig = PlannerConfig()
     judge: PlannerConfig = PlannerConfig()  # whose uncertainty model scores the waypoint risk (PU-RRT's)
-    replan_every: int = 5  # steps executed per planning cycle (0.5 s)
+    replan_every: int = 5  # steps a plan is driven at most before the next one (0.5 s) ...
+    check_every: int = 5  # ... steps per cycle, one perception frame each: between plans the loop replans at once
+    # when a belief has left its predicted region and the rest of the path fails (events.py; equal: a plan a cycle)
+    surprise_gate: float = events.GATE_99  # squared Mahalanobis distance: a belief beyond it has left its region
     lookahead: int = 5  # waypoints between the nearest one and the steering target
     stopping_decel: float = 3.0  # m/s^2, braking towards the end of a path that misses the goal (stop_check off)
     position_gain: float = 1.0  # 1/s^2, the tracker's acceleration per m behind the plan's waypoint of now (track)
@@ -91,6 +96,8 @@ class ClosedLoopConfig:
     def __post_init__(self):
         check_fields(self, [
             (self.replan_every > 0, "replan_every", "must be positive"),
+            (self.check_every > 0 and self.replan_every % self.check_every == 0, "check_every",
+             f"must be positive and divide replan_every={self.replan_every}"),
             (self.lookahead > 0, "lookahead", "must be positive"),
             (self.position_gain >= 0.0, "position_gain", "must not be negative"),
             (self.group_size > 0, "group_size", "must be positive"),
@@ -102,7 +109,8 @@ class ClosedLoopConfig:
 
     @property
     def num_cycles(self) -> int:
-        return math.ceil(self.env.max_steps / self.replan_every)
+        """Cycles of an episode: one perception frame each, ``check_every`` steps."""
+        return math.ceil(self.env.max_steps / self.check_every)
 
 
 @struct.dataclass
@@ -121,9 +129,10 @@ class Episodes:
     distance_travelled: jax.Array  # [] m
     goal: jax.Array  # [2] goal position
     start_clearance: jax.Array  # [] m, clearance at the start
-    status: jax.Array  # [C] int32 PlanResult status of each cycle (-1: skipped, episode done)
-    reused: jax.Array  # [C] bool, the cycle kept its previous path (Alg. 2)
+    status: jax.Array  # [C] int32 PlanResult status of each cycle's plan (SKIPPED: episode done; KEPT: no plan)
+    reused: jax.Array  # [C] bool, the cycle's plan kept its previous path (Alg. 2)
     iterations: jax.Array  # [C] int32 tree samples processed
+    triggered: jax.Array  # [C] bool, the cycle planned early: the rest of the last plan failed its re-check
     contact: jax.Array  # [3] after a collision: the vehicle hit, (lon, lat) m of its centre in the ego frame and its speed m/s
     contact_perceived: jax.Array  # [] bool, after a collision: the last cycle's beliefs held the vehicle hit
     savable: jax.Array  # [] bool, some escape manoeuvre saves the start (jaxav.sim.escape)
@@ -316,18 +325,24 @@ def make_episode(cfg: ClosedLoopConfig, perceive: Perceive) -> Callable[[jax.Arr
     (module docstring), its motion noise, perception and planning keyed by ``key``,
     planned with the chance bound ``risk_bound = 1 - p_safe`` (``[]``, an argument: one
     compiled episode serves every p_safe; ``cfg.planner.p_safe`` is not read;
-    ``risk_bound_of`` gives the bound of a p_safe as ``problem_with_beliefs`` does)."""
-    replan = make_replanner(cfg.planner)
-    steps = cfg.replan_every
+    ``risk_bound_of`` gives the bound of a p_safe as ``problem_with_beliefs`` does).
 
-    def execute(state: env.EnvState, path: Path, stop_at_end: jax.Array, belief: ObstacleBelief,
+    Each cycle of ``cfg.check_every`` steps perceives once; it plans when the last plan
+    has been driven for ``cfg.replan_every`` steps (Alg. 2), and earlier when this
+    frame surprises it (``events.surprised``: a belief has left the region predicted
+    for it and the rest of the plan fails its re-check); otherwise it drives on along
+    the last plan (status ``KEPT``)."""
+    replan = make_replanner(cfg.planner)
+    steps = cfg.check_every
+
+    def execute(state: env.EnvState, path: Path, since: jax.Array, stop_at_end: jax.Array, belief: ObstacleBelief,
                 stop_lane: jax.Array):
         half = 0.5 * state.scenario.ego_size[:2]
         judged_risk = make_judge(belief, cfg.judge)
 
         def one(carry, k):
             state, errors = carry
-            control, errors = track(state.scenario.ego_state, path, k, stop_at_end, errors, stop_lane, cfg)
+            control, errors = track(state.scenario.ego_state, path, since + k, stop_at_end, errors, stop_lane, cfg)
             nxt = env.step(state, control, cfg.env)
             ego = nxt.scenario.ego_state
             cov = jnp.where(path.length > 0, path.covs[path.nearest(ego[:2])],
@@ -336,35 +351,53 @@ def make_episode(cfg: ClosedLoopConfig, perceive: Perceive) -> Callable[[jax.Arr
             row = (ego, ~state.done, jnp.where(state.done, 0.0, r), nxt.clearance)
             return (nxt, errors), row
 
-        errors = track(state.scenario.ego_state, path, 0, stop_at_end, jnp.zeros(2), stop_lane, cfg)[1]  # no D kick
+        errors = track(state.scenario.ego_state, path, since, stop_at_end, jnp.zeros(2), stop_lane, cfg)[1]  # no D kick
         (state, _), rows = jax.lax.scan(one, (state, errors), jnp.arange(steps))
         return state, rows
 
     def cycle(carry, key, risk_bound):
-        state, previous, remembered = carry
+        state = carry[0]
         k_perceive, k_plan = perceive_and_plan_keys(key)
 
-        def active(state, previous, remembered):
+        def active(carry):
+            state, plan, since, planned, remembered, stop_lane, stop_at_end = carry
             belief = remember(perceive(k_perceive, state.scenario), remembered, steps * cfg.env.dt,
                               state.scenario.ego_state[:3], cfg.perception)
             problem = cycle_problem(state.scenario, belief, risk_bound, cfg)
-            result = replan(k_plan, problem, previous)
-            # A path that misses the goal is driven at its planned speeds when every node of it
-            # can stop safely (stop_check), else brought to rest at its end.
-            stop_at_end = (result.status != PlanResult.REACHED) & (not cfg.planner.stop_check)
-            state, rows = execute(state, result.path, stop_at_end, belief, stop_lane_of(problem, result.path, cfg))
-            info = (result.status, result.reused_previous, result.stats.iterations)
-            return state, result.path, rows, info, belief
+            due = since >= cfg.replan_every
+            if steps == cfg.replan_every:  # a plan every cycle
+                plan_now = due
+            else:
+                plan_now = jax.lax.cond(due, lambda: jnp.asarray(True), lambda: events.surprised(
+                    plan, planned, problem, since * cfg.env.dt, cfg.planner, cfg.surprise_gate))
 
-        def skipped(state, previous, remembered):
+            def fresh():
+                result = replan(k_plan, problem, plan)
+                # A path that misses the goal is driven at its planned speeds when every node of it
+                # can stop safely (stop_check), else brought to rest at its end.
+                stop_at_end = (result.status != PlanResult.REACHED) & (not cfg.planner.stop_check)
+                info = (result.status, result.reused_previous, result.stats.iterations, ~due)
+                made = (result.path, jnp.zeros_like(since), belief, stop_lane_of(problem, result.path, cfg), stop_at_end)
+                return made, info
+
+            def drive_on():
+                info = (jnp.asarray(KEPT, jnp.int32), jnp.asarray(False), jnp.asarray(0, jnp.int32), jnp.asarray(False))
+                return (plan, since, planned, stop_lane, stop_at_end), info
+
+            (plan, since, planned, stop_lane, stop_at_end), info = jax.lax.cond(plan_now, fresh, drive_on)
+            state, rows = execute(state, plan, since, stop_at_end, belief, stop_lane)
+            return (state, plan, since + steps, planned, belief, stop_lane, stop_at_end), rows, info, belief
+
+        def skipped(carry):
+            state = carry[0]
             belief = no_belief(state.scenario)
             state_rows = jnp.broadcast_to(state.scenario.ego_state, (steps, 4))
             rows = (state_rows, jnp.zeros(steps, bool), jnp.zeros(steps), jnp.full(steps, state.clearance))
-            info = (jnp.asarray(-1, jnp.int32), jnp.asarray(False), jnp.asarray(0, jnp.int32))
-            return state, previous, rows, info, belief
+            info = (jnp.asarray(SKIPPED, jnp.int32), jnp.asarray(False), jnp.asarray(0, jnp.int32), jnp.asarray(False))
+            return carry, rows, info, belief
 
-        state, path, rows, info, belief = jax.lax.cond(state.done, skipped, active, state, previous, remembered)
-        return (state, path, belief), (rows, info, belief)
+        carry, rows, info, belief = jax.lax.cond(state.done, skipped, active, carry)
+        return carry, (rows, info, belief)
 
     def no_belief(scenario: Scenario) -> ObstacleBelief:
         shape = jax.eval_shape(perceive, jax.random.key(0), scenario)
@@ -373,9 +406,9 @@ def make_episode(cfg: ClosedLoopConfig, perceive: Perceive) -> Callable[[jax.Arr
     def episode(key: jax.Array, scenario: Scenario, risk_bound: jax.Array) -> Episodes:
         k_noise, keys = episode_keys(key, cfg)
         start = env.init(scenario, k_noise, cfg.env)
-        (final, _, _), (rows, info, beliefs) = jax.lax.scan(
-            lambda carry, k: cycle(carry, k, risk_bound),
-            (start, Path.empty(cfg.planner.max_path_len), no_belief(scenario)), keys)
+        first = (start, Path.empty(cfg.planner.max_path_len), jnp.asarray(cfg.replan_every, jnp.int32),
+                 no_belief(scenario), no_belief(scenario), jnp.asarray(0.0, jnp.float32), jnp.asarray(False))
+        (final, *_), (rows, info, beliefs) = jax.lax.scan(lambda carry, k: cycle(carry, k, risk_bound), first, keys)
         ego, executed, risk, gap = (x.reshape((-1,) + x.shape[2:]) for x in rows)
         last = jnp.maximum(final.step - 1, 0) // steps  # the cycle of the last step taken
         belief = jax.tree.map(lambda x: x[last], beliefs)
@@ -398,6 +431,7 @@ def make_episode(cfg: ClosedLoopConfig, perceive: Perceive) -> Callable[[jax.Arr
             status=info[0],
             reused=info[1],
             iterations=info[2],
+            triggered=info[3],
             contact=jnp.where(final.collided, contact, 0.0),
             contact_perceived=final.collided & perceived,
             savable=savable,

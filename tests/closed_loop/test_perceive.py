@@ -98,3 +98,14 @@ def test_in_full_view_is_all_four_corners_inside_one_view_crop():
     expected = np.array(expected)
     assert 0 < expected.sum() < n  # both kinds occur
     np.testing.assert_array_equal(got, expected)
+
+
+def test_a_held_belief_carries_its_tracked_time_and_only_confirmed_ones_are_remembered():
+    cfg = PerceptionConfig(memory=1.0, confirm=0.1)
+    empty = _beliefs([], speed=0.0)
+    car = _beliefs([10.0], speed=0.0)
+    seen_twice = remember(car, car, 0.1, jnp.zeros(3), cfg)  # held: tracked grows by the frame's 0.1 s
+    np.testing.assert_allclose(np.asarray(seen_twice.tracked)[np.asarray(seen_twice.valid)], [0.1])
+    assert int(np.sum(remember(empty, seen_twice, 0.1, jnp.zeros(3), cfg).valid)) == 1  # confirmed: coasts
+    assert int(np.sum(remember(empty, car, 0.1, jnp.zeros(3), cfg).valid)) == 0  # seen in one frame: not kept
+    assert int(np.sum(remember(empty, car, 0.1, jnp.zeros(3), PerceptionConfig(memory=1.0)).valid)) == 1  # confirm 0

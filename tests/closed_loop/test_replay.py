@@ -21,8 +21,9 @@ PLANNER = dataclasses.replace(load_config("configs/planner/pu_rrt.py"), max_iter
 
 
 @pytest.mark.slow
-def test_replay_reproduces_the_episode_and_draws_it(tmp_path):
-    cfg = cl.ClosedLoopConfig(env=env.EnvConfig(max_steps=15), planner=PLANNER,
+@pytest.mark.parametrize("check_every", [5, 1])  # a plan a cycle; 10 Hz frames with event-triggered plans
+def test_replay_reproduces_the_episode_and_draws_it(tmp_path, check_every):
+    cfg = cl.ClosedLoopConfig(env=env.EnvConfig(max_steps=15), planner=PLANNER, check_every=check_every,
                               perception=PerceptionConfig(mode="ground_truth"))
     perceive = make_perceive(cfg.perception)
     key, scenario = jax.random.key(7), sample(jax.random.key(8), ScenarioConfig(num_vehicles=(12, 16)))
@@ -33,9 +34,9 @@ def test_replay_reproduces_the_episode_and_draws_it(tmp_path):
     for t in range(steps):  # the replayed traffic gives the recorded clearance (env.clearance) at every step
         now = scenario.replace(ego_state=ep.ego[t + 1], vehicles=scenario.vehicles.replace(boxes=run.vehicles[t + 1]))
         np.testing.assert_allclose(clearance(now), ep.clearance[t], rtol=1e-5, atol=1e-5)
-    planned = ep.status >= 0
-    assert len(run.tree_nodes) == planned.sum() and (run.tree_nodes > 0).all()
-    np.testing.assert_array_equal(run.iterations, ep.iterations[planned])  # the same plans, cycle by cycle
+    ran = ep.status != cl.SKIPPED
+    assert len(run.tree_nodes) == ran.sum() and (run.tree_nodes > 0).all()
+    np.testing.assert_array_equal(run.iterations, ep.iterations[ran])  # the same plans, cycle by cycle
     gif = R.save_animation(tmp_path / "episode.gif", run, scenario, cfg, every=5)
     with Image.open(gif) as image:
         assert image.n_frames == len(range(0, steps + 1, 5))
@@ -45,9 +46,10 @@ def test_replay_reproduces_the_episode_and_draws_it(tmp_path):
     # and the covariance's trace are kept). The first row is step 1 of the first such cycle.
     rows = R.tracking_errors(run, cfg)
     assert len(rows) > 0 and set(rows[:, 0].astype(int)) <= set(range(1, cfg.replan_every + 1))
-    c = next(c for c in range(len(run.iterations)) if int(run.paths.valid[c].sum()) > cfg.replan_every)
+    c = next(c for c in range(len(run.iterations))
+             if ep.status[c] >= 0 and int(run.paths.valid[c].sum()) > cfg.replan_every)  # the first such plan
     waypoint, cov = run.paths.states[c][1], run.paths.covs[c][1]
-    executed = ep.ego[c * cfg.replan_every + 1, :2]
+    executed = ep.ego[c * cfg.check_every + 1, :2]
     assert rows[0, 0] == 1
     np.testing.assert_allclose(np.hypot(rows[0, 1], rows[0, 2]), np.linalg.norm(executed - waypoint[:2]), rtol=1e-5,
                                atol=1e-6)

@@ -51,15 +51,18 @@ def surrogate():
 def check_episodes(ep: cl.Episodes, cfg: cl.ClosedLoopConfig):
     """The invariants of any batch of episodes (also of tests/closed_loop/test_safety.py's)."""
     b, s = ep.executed.shape
-    assert s == cfg.num_cycles * cfg.replan_every and ep.ego.shape == (b, s + 1, 4)
+    assert s == cfg.num_cycles * cfg.check_every and ep.ego.shape == (b, s + 1, 4)
     steps = np.asarray(ep.steps)
     np.testing.assert_array_equal(np.asarray(ep.executed).sum(1), steps)
     assert np.all(np.isfinite(np.asarray(ep.ego))) and np.all(np.asarray(ep.risk) >= 0.0)
     # The executed prefix moves, the frozen rest repeats the last state.
     for i in range(b):
         assert np.all(np.asarray(ep.ego)[i, steps[i] + 1:] == np.asarray(ep.ego)[i, steps[i]])
-    planned = np.asarray(ep.status) >= 0
-    assert planned[:, 0].all() and np.all(np.asarray(ep.status)[planned] <= PlanResult.INVALID_INPUT)
+    status = np.asarray(ep.status)
+    planned = status >= 0
+    assert planned[:, 0].all() and np.all(status[planned] <= PlanResult.INVALID_INPUT)
+    assert np.all(planned | (status == cl.SKIPPED) | ((status == cl.KEPT) & (cfg.check_every < cfg.replan_every)))
+    assert not np.any(np.asarray(ep.triggered) & ~planned)  # an early plan is a plan
 
 
 @pytest.mark.slow
@@ -227,7 +230,7 @@ def _episodes(collided, reached, risk, executed, distance, contact_lon=None, per
         clearance=np.ones((b, s)), collided=np.asarray(collided), reached=np.asarray(reached),
         off_road=np.zeros(b, bool), steps=np.asarray(executed).sum(1), distance_travelled=np.asarray(distance, float),
         goal=np.zeros((b, 2)), start_clearance=np.full(b, 2.0), status=np.zeros((b, 1), int),
-        reused=np.zeros((b, 1), bool), iterations=zeros, contact=contact,
+        reused=np.zeros((b, 1), bool), iterations=zeros, triggered=np.zeros((b, 1), bool), contact=contact,
         contact_perceived=np.ones(b, bool) if perceived is None else np.asarray(perceived),
         savable=np.ones(b, bool), fault=np.where(np.asarray(collided), cl.FAULTS.index("ran_into_ahead"), 0),
         beliefs=None,

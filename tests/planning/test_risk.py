@@ -28,6 +28,7 @@ def random_obstacles(rng, k, near, spread=4.0) -> ObstacleBelief:
         extent_std=jnp.asarray(rng.uniform(0.0, 0.3, (k, 2)), jnp.float32),
         existence=jnp.ones(k), entropy=jnp.zeros(k), mutual_info=jnp.zeros(k), valid=jnp.ones(k, bool),
         age=jnp.zeros(k),
+        tracked=jnp.zeros(k),
     )
 
 
