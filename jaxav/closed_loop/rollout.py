@@ -5,11 +5,13 @@ cycles. Each cycle perceives the current ground truth (``jaxav.closed_loop.perce
 keeps the previous cycle's beliefs that this frame does not hold for up to
 ``PerceptionConfig.memory`` s, ``blind_memory`` s where the sensor cannot see them whole
 (``perceive.remember``: a tracker coasting through misses), builds the planning
-problem from the true ego state (localisation covariance ``planner.initial_cov``), replans with ``make_replanner`` (keeping the rest of the
-previous path when it is still better), then tracks the reference path for
-``replan_every`` steps (0.5 s) of ``jaxav.sim.env.step`` with the controller ``track``
-(without a path, and past the end of one, the ego drives the planner's stopping
-manoeuvre, ``jaxav.planning.stopping``). At every
+problem from the true ego state (localisation covariance ``planner.initial_cov``),
+replans with ``make_replanner`` (keeping the rest of the previous path when it is
+still better), then tracks the reference path for ``replan_every`` steps (0.5 s) of
+``jaxav.sim.env.step`` with the controller ``track`` (without a path, and past the end
+of one, the ego drives the planner's stopping manoeuvre, ``jaxav.planning.stopping``).
+With ``check_every`` below ``replan_every`` it perceives every ``check_every`` steps and
+replans early when a frame surprises the plan (``jaxav.closed_loop.events``). At every
 executed step the waypoint risk is judged with the perception uncertainty (Eq. 22 with
 the beliefs of the cycle, their per-obstacle covariances and misdetection filter of
 PU-RRT whatever the planner, and the planned pose covariance of the tracked waypoint),
@@ -132,7 +134,7 @@ class Episodes:
     status: jax.Array  # [C] int32 PlanResult status of each cycle's plan (SKIPPED: episode done; KEPT: no plan)
     reused: jax.Array  # [C] bool, the cycle's plan kept its previous path (Alg. 2)
     iterations: jax.Array  # [C] int32 tree samples processed
-    triggered: jax.Array  # [C] bool, the cycle planned early: the rest of the last plan failed its re-check
+    triggered: jax.Array  # [C] bool, the cycle planned early: its frame surprised the last plan (events.surprised)
     contact: jax.Array  # [3] after a collision: the vehicle hit, (lon, lat) m of its centre in the ego frame and its speed m/s
     contact_perceived: jax.Array  # [] bool, after a collision: the last cycle's beliefs held the vehicle hit
     savable: jax.Array  # [] bool, some escape manoeuvre saves the start (jaxav.sim.escape)
