@@ -2,8 +2,9 @@
 perception frames and event-triggered replanning (``jaxav.closed_loop.events``): a plan
 at least every 0.5 s as in the sweep, and at once when a belief leaves its predicted
 region and the rest of the plan fails; the memory coasts only beliefs seen in two frames
-in a row (``PerceptionConfig.confirm``). The same scenarios, keys and world as the
-sweep's PU-RRT run, so the two pair episode by episode (README, "Safe in the loop")."""
+in a row (``PerceptionConfig.confirm``). The same scenarios, motion noise and world as
+the sweep's PU-RRT run, so the two pair episode by episode; the perception draws differ
+(one per frame; README, "Safe in the loop")."""
 
 import dataclasses
 import pathlib

@@ -21,6 +21,12 @@ plan made near its risk bound fails a re-check against the raw frame about every
 frame while each belief stays where its prediction put it (the plan was checked
 against a distribution that covers those draws); and most unexpected beliefs are
 false positives or vehicles far from the path that change nothing the plan relies on.
+The corrected world is conservative: a vehicle that left its region is in it twice,
+where the plan predicted it and where it is now, which can only trigger more plans.
+
+The tests run in a ``lax.cond``: in a sequential map of episodes (the CPU default) only
+the branch taken is computed; under ``vmap`` (``ClosedLoopConfig.group_size`` > 1)
+both branches run, the plan and the re-check included, in every frame.
 """
 
 from __future__ import annotations
@@ -50,15 +56,14 @@ def predicted_beliefs(planned: ObstacleBelief, elapsed: jax.Array, cfg: PlannerC
                            velocity=planned.velocity * ratio[:, None], age=planned.age + elapsed)
 
 
-def unexpected(planned: ObstacleBelief, now: ObstacleBelief, elapsed: jax.Array, cfg: PlannerConfig,
+def unexpected(planned: ObstacleBelief, predicted: ObstacleBelief, now: ObstacleBelief, cfg: PlannerConfig,
                gate: float = GATE_99) -> jax.Array:
     """``[K]`` bool: the beliefs of ``now [K]`` kept by ``cfg`` (``risk.kept_obstacles``)
     that lie outside the predicted region of every kept belief of ``planned [K]`` (the
-    beliefs a plan was made with, ``elapsed`` s ago): the squared Mahalanobis distance
-    of the centres exceeds ``gate`` under the predicted covariance (``S_j`` grown by the
-    prediction variance for the time since it was perceived, as ``risk.pose_checks``
-    grows it) plus the new belief's own."""
-    predicted = predicted_beliefs(planned, elapsed, cfg)
+    beliefs a plan was made with; ``predicted``: ``predicted_beliefs`` of them now): the
+    squared Mahalanobis distance of the centres exceeds ``gate`` under the predicted
+    covariance (``S_j`` grown by the prediction variance for the time since it was
+    perceived, as ``risk.pose_checks`` grows it) plus the new belief's own."""
     keep_planned, keep_now = risk_lib.kept_obstacles(planned, cfg), risk_lib.kept_obstacles(now, cfg)
     grow = risk_lib.prediction_variance(predicted.age, cfg.prediction_accel_std**2, cfg.prediction_horizon)
     heading = jnp.stack([jnp.cos(planned.yaw), jnp.sin(planned.yaw)], -1)  # [K, 2]
@@ -85,12 +90,11 @@ def surprised(path: Path, planned: ObstacleBelief, problem: Problem, elapsed: ja
     frame's) is ``unexpected`` from ``planned`` (the plan's, ``elapsed`` s ago), and the
     rest of ``path`` fails against ``planned`` predicted to now together with the
     unexpected beliefs (checked only then)."""
-    now = problem.obstacles
-    surprise = unexpected(planned, now, elapsed, cfg, gate)
+    now, predicted = problem.obstacles, predicted_beliefs(planned, elapsed, cfg)
+    surprise = unexpected(planned, predicted, now, cfg, gate)
 
     def fails() -> jax.Array:
-        world = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), predicted_beliefs(planned, elapsed, cfg),
-                             now.replace(valid=surprise))
+        world = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), predicted, now.replace(valid=surprise))
         return ~rest_is_safe(path, problem.replace(obstacles=world), cfg)
 
     return jax.lax.cond(jnp.any(surprise), fails, lambda: jnp.asarray(False))

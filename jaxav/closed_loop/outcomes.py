@@ -168,7 +168,7 @@ FAULT_COLUMNS = (
 COLLISION_COLUMNS = (
     ("collision_rate", "collision %", 100.0), ("hit_from_behind", "hit from behind %", 100.0),
     ("hit_unperceived", "not perceived %", 100.0), ("hit_on_fallback", "on a fallback path %", 100.0),
-    ("hit_without_path", "with no path (start infeasible) %", 100.0), ("hit_first_cycle", "in the first cycle %", 100.0),
+    ("hit_without_path", "with no path (start infeasible) %", 100.0), ("hit_first_cycle", "on the first plan %", 100.0),
 )
 
 

@@ -68,10 +68,9 @@ class PerceptionConfig:
     position_std: float = 0.3  # ground_truth: m, isotropic centre std
     extent_std: float = 0.1  # ground_truth: m, boundary std
     association_radius: float = 2.5  # m, a detection takes the velocity of a true vehicle this close
-    memory: float = 1.0  # s an earlier belief that no current one holds is kept while the sensor sees its place
-    # whole (remember, in_full_view; 0: none) ...
-    blind_memory: float = 2.0  # s ... and while its box lies across the views' seam or beyond their range,
-    confirm: float = 0.0  # ... once it has been tracked this long (s; 0: every belief, seen once or more)
+    memory: float = 1.0  # s a belief no current one holds is remembered where the sensor sees it whole (remember)
+    blind_memory: float = 2.0  # s it is remembered where the sensor does not (in_full_view: the seam, out of range)
+    confirm: float = 0.0  # s a belief must have been tracked to be remembered at all (0: any, seen once or more)
 
     def __post_init__(self):
         check_fields(self, [
@@ -180,7 +179,8 @@ def in_full_view(belief: ObstacleBelief, ego_pose: jax.Array, cfg: PerceptionCon
         c, s = jnp.abs(jnp.cos(rel[:, 2])), jnp.abs(jnp.sin(rel[:, 2]))
         reach_x = c * belief.half_extent[:, 0] + s * belief.half_extent[:, 1]
         reach_y = s * belief.half_extent[:, 0] + c * belief.half_extent[:, 1]
-        return ((rel[:, 0] - reach_x >= max(x_lo, 0.0)) & (rel[:, 0] + reach_x <= x_hi)
+        ahead = max(x_lo, 0.0)  # a view keeps only what lies ahead of its sensor (belief_from_detections)
+        return ((rel[:, 0] - reach_x >= ahead) & (rel[:, 0] + reach_x <= x_hi)
                 & (rel[:, 1] - reach_y >= y_lo) & (rel[:, 1] + reach_y <= y_hi))
 
     return jnp.any(jax.vmap(inside)(view_poses(ego_pose, cfg)), axis=0)
@@ -213,7 +213,8 @@ def remember(current: ObstacleBelief, previous: ObstacleBelief, elapsed: jax.Arr
     age = previous.age + elapsed
     moved = previous.replace(centre=centre, age=age)
     limit = jnp.where(in_full_view(moved, ego_pose, cfg), cfg.memory, cfg.blind_memory)
-    carried = moved.replace(valid=previous.valid & ~held & (age <= limit) & (previous.tracked >= cfg.confirm))
+    confirmed = previous.tracked >= cfg.confirm - 1e-4  # sums of frame times, rounded in float32
+    carried = moved.replace(valid=previous.valid & ~held & (age <= limit) & confirmed)
     both = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), current.replace(tracked=tracked), carried)
     return pack_nearest(both, current.valid.shape[0], ego_pose[:2])
 

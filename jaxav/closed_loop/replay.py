@@ -47,7 +47,7 @@ def replay(cfg: rollout.ClosedLoopConfig, perceive: rollout.Perceive, key: jax.A
     """Episode ``key`` from ``scenario`` (unbatched) with its traffic and its cycles' trees."""
     bound = rollout.risk_bound_of(cfg.planner.p_safe)
     episode = jax.jit(rollout.make_episode(cfg, perceive))(key, scenario, bound)
-    steps = cfg.check_every
+    steps = cfg.cycle_steps
     ego = episode.ego
 
     def move(vehicles, ego_state):  # env.step's traffic update from the executed ego state
@@ -88,7 +88,7 @@ def tracking_errors(run: Replay, cfg: rollout.ClosedLoopConfig) -> np.ndarray:
     ``(k, along, across, yaw, sd_along, sd_across, sd_yaw)``; paths no longer than
     ``replan_every`` waypoints are left out (the ego then drives the stopping
     manoeuvre, not a plan)."""
-    rows, steps = [], cfg.check_every
+    rows, steps = [], cfg.cycle_steps
     status = run.episode.status[:len(run.iterations)]
     plans = np.flatnonzero(status >= 0)
     for c, after in zip(plans, list(plans[1:]) + [len(status)]):
@@ -152,7 +152,7 @@ def save_animation(path: str | pathlib.Path, run: Replay, scenario: Scenario, cf
     def frame(step):
         ax.clear()
         ax_risk.clear()
-        cycle = min(step // cfg.check_every, len(run.tree_nodes) - 1)
+        cycle = min(step // cfg.cycle_steps, len(run.tree_nodes) - 1)
         plot_scenario(ax, scenario.replace(vehicles=scenario.vehicles.replace(valid=jnp.zeros_like(
             scenario.vehicles.valid))))
         draw_boxes(ax, run.vehicles[step][run.valid], "tab:blue", "true vehicles")

@@ -1,10 +1,11 @@
 """The closed loop (Alg. 2): perceive, replan, track, for whole episodes in parallel.
 
-One episode of ``ClosedLoopConfig.env.max_steps`` steps runs ``num_cycles`` planning
-cycles. Each cycle perceives the current ground truth (``jaxav.closed_loop.perceive``),
-keeps the previous cycle's beliefs that this frame does not hold for up to
-``PerceptionConfig.memory`` s, ``blind_memory`` s where the sensor cannot see them whole
-(``perceive.remember``: a tracker coasting through misses), builds the planning
+One episode of ``ClosedLoopConfig.env.max_steps`` steps runs ``num_cycles`` cycles of
+``cycle_steps`` steps (0.5 s, one plan each by default). Each cycle perceives the
+current ground truth (``jaxav.closed_loop.perceive``), keeps the previous cycle's
+beliefs that this frame does not hold for up to ``PerceptionConfig.memory`` s,
+``blind_memory`` s where the sensor cannot see them whole (``perceive.remember``: a
+tracker coasting through misses), builds the planning
 problem from the true ego state (localisation covariance ``planner.initial_cov``),
 replans with ``make_replanner`` (keeping the rest of the previous path when it is
 still better), then tracks the reference path for ``replan_every`` steps (0.5 s) of
@@ -24,7 +25,8 @@ to the ego, and whether the last cycle's beliefs held it, and the kind of collis
 ``make_rollout(cfg, perceive)(keys [B], scenarios [B]) -> Episodes [B]`` runs a batch:
 episode ``b`` starts from ``scenarios[b]`` and draws its motion noise, perception and
 planning keys from ``keys[b]``, so planners given the same keys and scenarios see the
-same scenes and noise draws. The batch
+same scenes and noise draws (the perception and planning keys are one per cycle: loops
+of different ``cycle_steps`` share the scenes and the motion noise only). The batch
 axis is added at one place: a sequential ``lax.map`` over episodes (fastest on a CPU,
 where planning loops of a vmapped batch run as long as their slowest member) or
 vmapped groups of ``group_size``; with several devices the batch is split over a
@@ -83,8 +85,8 @@ class ClosedLoopConfig:
     planner: PlannerConfig = PlannerConfig()
     judge: PlannerConfig = PlannerConfig()  # whose uncertainty model scores the waypoint risk (PU-RRT's)
     replan_every: int = 5  # steps a plan is driven at most before the next one (0.5 s) ...
-    check_every: int = 5  # ... steps per cycle, one perception frame each: between plans the loop replans at once
-    # when a belief has left its predicted region and the rest of the path fails (events.py; equal: a plan a cycle)
+    check_every: int | None = None  # steps per cycle, one perception frame each (None: replan_every, a plan a
+    # cycle); fewer: between plans the loop replans at once when a frame surprises the plan (events.py)
     surprise_gate: float = events.GATE_99  # squared Mahalanobis distance: a belief beyond it has left its region
     lookahead: int = 5  # waypoints between the nearest one and the steering target
     stopping_decel: float = 3.0  # m/s^2, braking towards the end of a path that misses the goal (stop_check off)
@@ -98,8 +100,9 @@ class ClosedLoopConfig:
     def __post_init__(self):
         check_fields(self, [
             (self.replan_every > 0, "replan_every", "must be positive"),
-            (self.check_every > 0 and self.replan_every % self.check_every == 0, "check_every",
-             f"must be positive and divide replan_every={self.replan_every}"),
+            (self.check_every is None or (self.check_every > 0 and self.replan_every % self.check_every == 0),
+             "check_every", f"must be None or positive and divide replan_every={self.replan_every}"),
+            (self.surprise_gate > 0.0, "surprise_gate", "must be positive"),
             (self.lookahead > 0, "lookahead", "must be positive"),
             (self.position_gain >= 0.0, "position_gain", "must not be negative"),
             (self.group_size > 0, "group_size", "must be positive"),
@@ -110,15 +113,20 @@ class ClosedLoopConfig:
         ])  # fmt: skip
 
     @property
+    def cycle_steps(self) -> int:
+        """Steps of a cycle, one perception frame: ``check_every``, by default ``replan_every``."""
+        return self.replan_every if self.check_every is None else self.check_every
+
+    @property
     def num_cycles(self) -> int:
-        """Cycles of an episode: one perception frame each, ``check_every`` steps."""
-        return math.ceil(self.env.max_steps / self.check_every)
+        """Cycles of an episode."""
+        return math.ceil(self.env.max_steps / self.cycle_steps)
 
 
 @struct.dataclass
 class Episodes:
     """What the metrics need of episodes (leading axes ``[B]`` when batched); per step
-    ``S = num_cycles * replan_every``, per cycle ``C``."""
+    ``S = num_cycles * cycle_steps``, per cycle ``C``."""
 
     ego: jax.Array  # [S + 1, 4] executed (true) ego states, the start first
     executed: jax.Array  # [S] bool, the step was taken (the episode was not done yet)
@@ -170,8 +178,8 @@ def track(ego: jax.Array, path: Path, step: jax.Array, stop_at_end: jax.Array, p
           stop_lane: jax.Array, cfg: ClosedLoopConfig) -> tuple[jax.Array, jax.Array]:
     """The tracking controller: control ``[2]`` and tracking errors ``[2]`` that follow
     the reference ``path`` from the true state ``ego [4]`` at ``step`` steps of ``dt``
-    into the cycle (the path's waypoint ``step`` is where the plan has the ego now: one
-    waypoint per step from the cycle's start). Steering: the PD law of the planner's
+    since the path was planned (its waypoint ``step`` is where the plan has the ego now:
+    one waypoint per step from the plan's start). Steering: the PD law of the planner's
     steering (``PlannerConfig.kp_heading``, ``kd_heading``) on the heading error to the
     waypoint ``lookahead`` past the nearest one (near the end, a point that far beyond
     the last waypoint along its heading). Speed: the plan's own acceleration at
@@ -180,14 +188,14 @@ def track(ego: jax.Array, path: Path, step: jax.Array, stop_at_end: jax.Array, p
     (``position_gain``), so the ego keeps the plan's speeds and timing, the states
     every node and its stop were checked in. (A speed loop towards the next waypoint's
     speed alone lags a braking plan by about its deceleration over ``speed_gain``: 2
-    m/s at 4 m/s^2, which left the ego at the end of a cycle's path faster than the
+    m/s at 4 m/s^2, which left the ego at the end of a plan's first 0.5 s faster than the
     node whose stop was checked there.) With ``stop_at_end`` (a path that does not
     reach the goal, the paper's planner; a planner with ``stop_check`` may drive on,
     see ``make_episode``) the speed is instead a loop towards the next waypoint's
     speed, capped so that the ego comes to rest at the path's end with a deceleration
     of ``stopping_decel``. Without a path, and from the path's last waypoint on (in
     time), it drives the planner's stopping manoeuvre (``stopping.stop_control``:
-    braking towards the centre line ``y = stop_lane``, held for the cycle, at
+    braking towards the centre line ``y = stop_lane``, held until the next plan, at
     ``stop_decel``; ``stopping.choose_stop_lane`` picks it), the one every node of a
     ``stop_check`` planner's tree was checked to be able to execute safely (at the
     planner's own, gentler ``stop_decel``). ``prev_errors`` are the errors of the
@@ -329,16 +337,16 @@ def make_episode(cfg: ClosedLoopConfig, perceive: Perceive) -> Callable[[jax.Arr
     compiled episode serves every p_safe; ``cfg.planner.p_safe`` is not read;
     ``risk_bound_of`` gives the bound of a p_safe as ``problem_with_beliefs`` does).
 
-    Each cycle of ``cfg.check_every`` steps perceives once; it plans when the last plan
+    Each cycle of ``cfg.cycle_steps`` steps perceives once; it plans when the last plan
     has been driven for ``cfg.replan_every`` steps (Alg. 2), and earlier when this
     frame surprises it (``events.surprised``: a belief has left the region predicted
     for it and the rest of the plan fails its re-check); otherwise it drives on along
     the last plan (status ``KEPT``)."""
     replan = make_replanner(cfg.planner)
-    steps = cfg.check_every
+    steps = cfg.cycle_steps
 
     def execute(state: env.EnvState, path: Path, since: jax.Array, stop_at_end: jax.Array, belief: ObstacleBelief,
-                stop_lane: jax.Array):
+                stop_lane: jax.Array, errors: jax.Array, new_plan: jax.Array):
         half = 0.5 * state.scenario.ego_size[:2]
         judged_risk = make_judge(belief, cfg.judge)
 
@@ -353,16 +361,17 @@ def make_episode(cfg: ClosedLoopConfig, perceive: Perceive) -> Callable[[jax.Arr
             row = (ego, ~state.done, jnp.where(state.done, 0.0, r), nxt.clearance)
             return (nxt, errors), row
 
-        errors = track(state.scenario.ego_state, path, since, stop_at_end, jnp.zeros(2), stop_lane, cfg)[1]  # no D kick
-        (state, _), rows = jax.lax.scan(one, (state, errors), jnp.arange(steps))
-        return state, rows
+        own = track(state.scenario.ego_state, path, since, stop_at_end, jnp.zeros(2), stop_lane, cfg)[1]
+        errors = jnp.where(new_plan, own, errors)  # a new plan starts without a D kick; a kept one keeps its D term
+        (state, errors), rows = jax.lax.scan(one, (state, errors), jnp.arange(steps))
+        return state, rows, errors
 
     def cycle(carry, key, risk_bound):
         state = carry[0]
         k_perceive, k_plan = perceive_and_plan_keys(key)
 
         def active(carry):
-            state, plan, since, planned, remembered, stop_lane, stop_at_end = carry
+            state, plan, since, planned, remembered, stop_lane, stop_at_end, errors = carry
             belief = remember(perceive(k_perceive, state.scenario), remembered, steps * cfg.env.dt,
                               state.scenario.ego_state[:3], cfg.perception)
             problem = cycle_problem(state.scenario, belief, risk_bound, cfg)
@@ -379,16 +388,16 @@ def make_episode(cfg: ClosedLoopConfig, perceive: Perceive) -> Callable[[jax.Arr
                 # can stop safely (stop_check), else brought to rest at its end.
                 stop_at_end = (result.status != PlanResult.REACHED) & (not cfg.planner.stop_check)
                 info = (result.status, result.reused_previous, result.stats.iterations, ~due)
-                made = (result.path, jnp.zeros_like(since), belief, stop_lane_of(problem, result.path, cfg), stop_at_end)
-                return made, info
+                lane = stop_lane_of(problem, result.path, cfg)
+                return (result.path, jnp.zeros_like(since), belief, lane, stop_at_end), info
 
             def drive_on():
                 info = (jnp.asarray(KEPT, jnp.int32), jnp.asarray(False), jnp.asarray(0, jnp.int32), jnp.asarray(False))
                 return (plan, since, planned, stop_lane, stop_at_end), info
 
             (plan, since, planned, stop_lane, stop_at_end), info = jax.lax.cond(plan_now, fresh, drive_on)
-            state, rows = execute(state, plan, since, stop_at_end, belief, stop_lane)
-            return (state, plan, since + steps, planned, belief, stop_lane, stop_at_end), rows, info, belief
+            state, rows, errors = execute(state, plan, since, stop_at_end, belief, stop_lane, errors, plan_now)
+            return (state, plan, since + steps, planned, belief, stop_lane, stop_at_end, errors), rows, info, belief
 
         def skipped(carry):
             state = carry[0]
@@ -409,7 +418,8 @@ def make_episode(cfg: ClosedLoopConfig, perceive: Perceive) -> Callable[[jax.Arr
         k_noise, keys = episode_keys(key, cfg)
         start = env.init(scenario, k_noise, cfg.env)
         first = (start, Path.empty(cfg.planner.max_path_len), jnp.asarray(cfg.replan_every, jnp.int32),
-                 no_belief(scenario), no_belief(scenario), jnp.asarray(0.0, jnp.float32), jnp.asarray(False))
+                 no_belief(scenario), no_belief(scenario), jnp.asarray(0.0, jnp.float32), jnp.asarray(False),
+                 jnp.zeros(2))
         (final, *_), (rows, info, beliefs) = jax.lax.scan(lambda carry, k: cycle(carry, k, risk_bound), first, keys)
         ego, executed, risk, gap = (x.reshape((-1,) + x.shape[2:]) for x in rows)
         last = jnp.maximum(final.step - 1, 0) // steps  # the cycle of the last step taken

@@ -34,7 +34,7 @@ class ObstacleBelief:
     mutual_info: jax.Array  # [K] nats, mutual information (Eq. 9)
     valid: jax.Array  # [K] bool
     age: jax.Array  # [K] s since the obstacle was last perceived (0: in the current frame; a remembered belief)
-    tracked: jax.Array  # [K] s from its first frame to its last in an unbroken run of frames (0: seen once)
+    tracked: jax.Array  # [K] s from the first frame that perceived it to the last (0: seen once; a coast keeps it)
 
     def boxes(self, time: jax.Array | float = 0.0) -> jax.Array:
         """Nominal BEV boxes ``[K, 7]`` moved with their velocity for ``time`` s (``[]``, or

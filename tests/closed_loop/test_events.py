@@ -17,6 +17,7 @@ from jaxav.planning import PlannerConfig, make_planner
 from jaxav.planning.types import PlanResult
 from jaxav.sim import env
 from jaxav.sim.scenario import ScenarioConfig, sample
+from tests.closed_loop.test_rollout import check_episodes
 from tests.planning.conftest import LANE, make_problem
 
 CV = PlannerConfig(prediction_model="constant_velocity")
@@ -40,7 +41,7 @@ def test_unexpected_beliefs_are_those_outside_every_kept_predicted_gate():
     # Half of the new beliefs are the planned ones moved on at their velocity plus a little noise.
     moved = planned.centre + planned.velocity * elapsed + jnp.asarray(rng.normal(0, 0.3, (k, 2)), jnp.float32)
     now = now.replace(centre=jnp.where((jnp.arange(k) % 2 == 0)[:, None], moved, now.centre))
-    got = np.asarray(events.unexpected(planned, now, elapsed, CV))
+    got = np.asarray(events.unexpected(planned, events.predicted_beliefs(planned, elapsed, CV), now, CV))
 
     def covariance(b, j):
         rot = np.array([[np.cos(b.yaw[j]), -np.sin(b.yaw[j])], [np.sin(b.yaw[j]), np.cos(b.yaw[j])]])
@@ -60,7 +61,8 @@ def test_unexpected_beliefs_are_those_outside_every_kept_predicted_gate():
             grow = 0.25 * CV.prediction_accel_std**2 * t**4
             h = np.array([np.cos(planned.yaw[i]), np.sin(planned.yaw[i])])
             cov = covariance(planned, i) + grow * np.outer(h, h) + covariance(now, j)
-            gap = np.asarray(now.centre[j]) - (np.asarray(planned.centre[i]) + np.asarray(planned.velocity[i]) * elapsed)
+            predicted = np.asarray(planned.centre[i]) + np.asarray(planned.velocity[i]) * elapsed
+            gap = np.asarray(now.centre[j]) - predicted
             held |= float(gap @ np.linalg.solve(cov, gap)) <= events.GATE_99
         expected.append(kept(now, j) and not held)
     assert 0 < sum(expected) < k  # both kinds occur
@@ -77,6 +79,11 @@ def straight_plan():
     return cfg, problem, result.path
 
 
+def _unexpected(planned_problem, problem, elapsed, cfg):
+    planned = planned_problem.obstacles
+    return events.unexpected(planned, events.predicted_beliefs(planned, elapsed, cfg), problem.obstacles, cfg)
+
+
 def _later(problem, path, elapsed, cars):
     """The problem ``elapsed`` s into ``path``: the ego on its waypoint of then, ``cars`` perceived."""
     step = round(elapsed / 0.1)
@@ -87,17 +94,17 @@ def _later(problem, path, elapsed, cars):
 def test_a_frame_that_matches_the_prediction_does_not_surprise(straight_plan):
     cfg, problem, path = straight_plan
     later = _later(problem, path, 0.3, [(2.4, 2, 8.0)])  # the car alongside, 8 m/s x 0.3 s on
-    assert not bool(events.unexpected(problem.obstacles, later.obstacles, 0.3, cfg).any())
+    assert not bool(_unexpected(problem, later, 0.3, cfg).any())
     assert not bool(events.surprised(path, problem.obstacles, later, 0.3, cfg))
 
 
 def test_a_stopped_car_seen_late_on_the_path_surprises_and_one_far_behind_does_not(straight_plan):
     cfg, problem, path = straight_plan
     ahead = _later(problem, path, 0.3, [(2.4, 2, 8.0), (20.0, 1, 0.0)])  # a stopped car in the ego's lane
-    assert bool(events.unexpected(problem.obstacles, ahead.obstacles, 0.3, cfg)[1])
+    assert bool(_unexpected(problem, ahead, 0.3, cfg)[1])
     assert bool(events.surprised(path, problem.obstacles, ahead, 0.3, cfg))
     behind = _later(problem, path, 0.3, [(2.4, 2, 8.0), (-25.0, 3, 0.0)])  # unexpected, but off the plan's way
-    assert bool(events.unexpected(problem.obstacles, behind.obstacles, 0.3, cfg).any())
+    assert bool(_unexpected(problem, behind, 0.3, cfg).any())
     assert not bool(events.surprised(path, problem.obstacles, behind, 0.3, cfg))
 
 
@@ -117,6 +124,7 @@ def test_the_loop_replans_at_the_frame_a_stopped_car_appears_on_its_path_not_at_
                                perception=PerceptionConfig(mode="ground_truth"))
     episode = cl.make_episode(dataclasses.replace(base, check_every=1), perceive)
     fast = jax.tree.map(np.asarray, jax.jit(episode)(jax.random.key(2), scenario, cl.risk_bound_of(0.99)))
+    check_episodes(jax.tree.map(lambda x: x[None], fast.replace(beliefs=None)), dataclasses.replace(base, check_every=1))
     seen = int(np.argmax(fast.beliefs.valid[:, 0]))  # the first 10 Hz frame that holds the car
     assert 0 < seen < 5 and not fast.collided
     # 10 Hz frames: the first plan is driven on until the frame that holds the car, which replans at once.

@@ -60,10 +60,11 @@ def test_a_belief_alongside_across_the_views_seam_is_kept_past_the_memory_until_
         held.append(int(np.sum(belief.valid)))
     assert held == [1, 1, 1, 1, 0]  # ages 0.5 ... 2.0 kept, 2.5 > blind_memory forgotten
     ahead = belief_from_boxes(boxes.at[0, 0].set(10.0), jnp.array([9.0]), jnp.ones(1, bool), 4)
-    belief = ahead
+    held, belief = [], ahead
     for cycle in range(1, 4):
         belief = remember(empty, belief, 0.5, jnp.array([9.0 * 0.5 * cycle, 0.0, 0.0]), cfg)
-    assert int(np.sum(belief.valid)) == 0  # seen whole in the front view: forgotten after the memory (1.5 > 1 s)
+        held.append(int(np.sum(belief.valid)))
+    assert held == [1, 1, 0]  # seen whole in the front view: forgotten after the memory (1.5 > 1 s)
 
 
 def test_in_full_view_is_all_four_corners_inside_one_view_crop():

@@ -21,7 +21,7 @@ PLANNER = dataclasses.replace(load_config("configs/planner/pu_rrt.py"), max_iter
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("check_every", [5, 1])  # a plan a cycle; 10 Hz frames with event-triggered plans
+@pytest.mark.parametrize("check_every", [None, 1])  # a plan a cycle; 10 Hz frames, event-triggered plans
 def test_replay_reproduces_the_episode_and_draws_it(tmp_path, check_every):
     cfg = cl.ClosedLoopConfig(env=env.EnvConfig(max_steps=15), planner=PLANNER, check_every=check_every,
                               perception=PerceptionConfig(mode="ground_truth"))
@@ -49,7 +49,7 @@ def test_replay_reproduces_the_episode_and_draws_it(tmp_path, check_every):
     c = next(c for c in range(len(run.iterations))
              if ep.status[c] >= 0 and int(run.paths.valid[c].sum()) > cfg.replan_every)  # the first such plan
     waypoint, cov = run.paths.states[c][1], run.paths.covs[c][1]
-    executed = ep.ego[c * cfg.check_every + 1, :2]
+    executed = ep.ego[c * cfg.cycle_steps + 1, :2]
     assert rows[0, 0] == 1
     np.testing.assert_allclose(np.hypot(rows[0, 1], rows[0, 2]), np.linalg.norm(executed - waypoint[:2]), rtol=1e-5,
                                atol=1e-6)

@@ -51,7 +51,7 @@ def surrogate():
 def check_episodes(ep: cl.Episodes, cfg: cl.ClosedLoopConfig):
     """The invariants of any batch of episodes (also of tests/closed_loop/test_safety.py's)."""
     b, s = ep.executed.shape
-    assert s == cfg.num_cycles * cfg.check_every and ep.ego.shape == (b, s + 1, 4)
+    assert s == cfg.num_cycles * cfg.cycle_steps and ep.ego.shape == (b, s + 1, 4)
     steps = np.asarray(ep.steps)
     np.testing.assert_array_equal(np.asarray(ep.executed).sum(1), steps)
     assert np.all(np.isfinite(np.asarray(ep.ego))) and np.all(np.asarray(ep.risk) >= 0.0)
@@ -61,7 +61,7 @@ def check_episodes(ep: cl.Episodes, cfg: cl.ClosedLoopConfig):
     status = np.asarray(ep.status)
     planned = status >= 0
     assert planned[:, 0].all() and np.all(status[planned] <= PlanResult.INVALID_INPUT)
-    assert np.all(planned | (status == cl.SKIPPED) | ((status == cl.KEPT) & (cfg.check_every < cfg.replan_every)))
+    assert np.all(planned | (status == cl.SKIPPED) | ((status == cl.KEPT) & (cfg.cycle_steps < cfg.replan_every)))
     assert not np.any(np.asarray(ep.triggered) & ~planned)  # an early plan is a plan
 
 
