@@ -1,7 +1,8 @@
 """Closed-loop rollout: episodes per second at several batch sizes, vmapped groups against the sequential map.
 
-Episodes: ``ClosedLoopConfig`` defaults (120 steps of 0.1 s, a replan every 10 steps)
-on the default scenario distribution (``sweep.sample_set``), the planner of
+Episodes: ``ClosedLoopConfig`` defaults (120 steps of 0.1 s, a replan every 5 steps),
+with ``--set`` overrides of it (``check_every=1 perception.confirm=0.1``: event-triggered
+replanning), on the default scenario distribution (``sweep.sample_set``), the planner of
 ``--planner`` in the loop and ``--perception`` beliefs; ``surrogate`` loads
 ``--surrogate`` and falls back to ``ground_truth`` (said in the JSON) when that file
 does not exist. Each rollout is compiled ahead of time (``lower().compile()``, the
@@ -27,7 +28,7 @@ import numpy as np
 from eval.bench.common import time_call
 from jaxav.closed_loop import rollout, sweep
 from jaxav.closed_loop.perceive import PerceptionConfig, make_perceive
-from jaxav.config import load_config
+from jaxav.config import apply_overrides, load_config
 from jaxav.perception import surrogate as surrogate_lib
 from jaxav.planning.config import PlannerConfig
 
@@ -41,6 +42,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--planner", default="configs/planner/pu_rrt.py", help="planner configuration file")
     parser.add_argument("--repeats", type=int, default=1, help="timed runs per measurement (median counts)")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--set", nargs="*", default=[], metavar="NAME=VALUE",
+                        help="ClosedLoopConfig overrides (e.g. check_every=1 perception.confirm=0.1)")
 
 
 def _perception(args: argparse.Namespace) -> tuple[PerceptionConfig, surrogate_lib.Surrogate | None, dict]:
@@ -80,6 +83,7 @@ def _measure(loop: rollout.ClosedLoopConfig, perceive: rollout.Perceive, batch: 
         "collided_fraction": float(np.mean(episodes.collided)),
         "mean_steps": float(np.mean(episodes.steps)),
         "mean_planning_cycles": float(np.mean(np.sum(np.asarray(episodes.status) >= 0, -1))),
+        "mean_triggered_plans": float(np.mean(np.sum(np.asarray(episodes.triggered), -1))),
     }
 
 
@@ -94,8 +98,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         raise ValueError(f"--planner {args.planner}: get_config() returned a {type(planner).__name__}, "
                          "not a PlannerConfig")
     perception, surrogate, perception_info = _perception(args)
-    perceive = make_perceive(perception, surrogate=surrogate)
-    loop = rollout.ClosedLoopConfig(perception=perception, planner=planner)
+    loop = apply_overrides(rollout.ClosedLoopConfig(perception=perception, planner=planner), args.set)
+    perceive = make_perceive(loop.perception, surrogate=surrogate)
     load_before = os.getloadavg()[0]
 
     measured: dict[tuple[int, int], dict[str, Any]] = {}
@@ -112,7 +116,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "planner": planner.name,
         "perception": perception_info,
         "episode": {"max_steps": loop.env.max_steps, "dt": loop.env.dt, "replan_every": loop.replan_every,
-                    "planning_cycles": loop.num_cycles, "devices": len(jax.devices())},
+                    "cycle_steps": loop.cycle_steps, "cycles": loop.num_cycles, "devices": len(jax.devices())},
+        "overrides": list(args.set),
         "scenario": "default ScenarioConfig (sweep.sample_set)",
         "timing": f"compiled ahead of time; run time the median of {args.repeats} call(s)",
         "load_average_before_after": [load_before, os.getloadavg()[0]],
