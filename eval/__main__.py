@@ -15,7 +15,8 @@
   car, intensity by class, ground share and ground residual (``eval/sensor.py``).
 - ``python -m eval replay OUT --episode SET/INDEX``: one episode of a finished
   evaluation again, as an animated GIF (true boxes, beliefs and their ellipses, each
-  cycle's tree and path, the judged risk).
+  cycle's tree and path, the judged risk); ``--p-safe P`` replays a run of its p_safe
+  sweep.
 - ``python -m eval tracking OUT``: the executed ego against the plan it tracks, per
   executed step of a cycle: the tracking errors' RMS beside the planner's standard
   deviations (what calibrates ``PlannerConfig.initial_cov`` and ``pose_noise``).
@@ -149,6 +150,9 @@ def replay(argv: list[str]) -> int:
     parser.add_argument("out", help="output folder of a closed-loop evaluation (holds results.json)")
     parser.add_argument("--episode", required=True, metavar="SET/INDEX", help="the scenario set and episode index")
     parser.add_argument("--planner", default=None, help="planner name (default: the evaluation's first)")
+    parser.add_argument("--p-safe", type=float, default=None,
+                        help="p_safe of the run to replay: the planner's own (default) or one of the evaluation's "
+                             "p_safe sweep (its first planner)")
     parser.add_argument("--model", default=DEFAULT_MODEL, help="model directory: the detector and its surrogate")
     parser.add_argument("--gif", default=None, help="the GIF to write (default: OUT/replay-SET-INDEX-PLANNER.gif)")
     args = parser.parse_args(argv)
@@ -159,10 +163,15 @@ def replay(argv: list[str]) -> int:
         parser.error(f"--episode {args.episode!r}: expected SET/INDEX with SET in {names} and 0 <= INDEX < "
                      f"{cfg.episodes}")
     loop, perceive = _replay_inputs(parser, cfg, args.planner, args.model)
+    if args.p_safe is not None:
+        ran = {loop.planner.p_safe} | (set(cfg.p_safe_sweep) if loop.planner.name == cfg.planners[0].name else set())
+        if args.p_safe not in ran:
+            parser.error(f"--p-safe {args.p_safe}: the evaluation ran {loop.planner.name} at p_safe {sorted(ran)}")
+        loop = dataclasses.replace(loop, planner=dataclasses.replace(loop.planner, p_safe=args.p_safe))
     keys, scenarios = sweep.sample_set(cfg, names.index(set_name))
     key, scenario = keys[int(index)], jax.tree.map(lambda x: x[int(index)], scenarios)
     run = replay_lib.replay(loop, perceive, key, scenario)
-    name = loop.planner.name
+    name = loop.planner.name if args.p_safe is None else f"{loop.planner.name}@{args.p_safe}"
     gif = args.gif or pathlib.Path(args.out) / f"replay-{set_name}-{index}-{name}.gif"
     path = replay_lib.save_animation(gif, run, scenario, loop, title=f"{set_name}/{index} {name}")
     ep = run.episode

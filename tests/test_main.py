@@ -236,6 +236,9 @@ def test_replay_and_tracking_name_a_bad_episode_planner_and_a_missing_results_fi
     with pytest.raises(SystemExit):
         main(["replay", str(tmp_path / "nowhere"), "--episode", "t1/0"])
     assert "not a closed-loop results file" in capsys.readouterr().err
+    with pytest.raises(SystemExit):  # a p_safe the evaluation did not run
+        main(["replay", str(tmp_path), "--episode", "t1/0", "--p-safe", "0.5"])
+    assert "--p-safe 0.5: the evaluation ran" in capsys.readouterr().err
     for args, message in ((["--episodes", "3"], "--episodes 3: expected 1 to 2"),
                           (["--planner", "rrt_star"], "the evaluation ran ['cl_rrt', 'pu_rrt']")):
         with pytest.raises(SystemExit):
