@@ -56,17 +56,17 @@ def predicted_beliefs(planned: ObstacleBelief, elapsed: jax.Array, cfg: PlannerC
                            velocity=planned.velocity * ratio[:, None], age=planned.age + elapsed)
 
 
-def unexpected(planned: ObstacleBelief, predicted: ObstacleBelief, now: ObstacleBelief, cfg: PlannerConfig,
-               gate: float = GATE_99) -> jax.Array:
+def unexpected(predicted: ObstacleBelief, now: ObstacleBelief, cfg: PlannerConfig, gate: float = GATE_99
+               ) -> jax.Array:
     """``[K]`` bool: the beliefs of ``now [K]`` kept by ``cfg`` (``risk.kept_obstacles``)
-    that lie outside the predicted region of every kept belief of ``planned [K]`` (the
-    beliefs a plan was made with; ``predicted``: ``predicted_beliefs`` of them now): the
-    squared Mahalanobis distance of the centres exceeds ``gate`` under the predicted
-    covariance (``S_j`` grown by the prediction variance for the time since it was
-    perceived, as ``risk.pose_checks`` grows it) plus the new belief's own."""
-    keep_planned, keep_now = risk_lib.kept_obstacles(planned, cfg), risk_lib.kept_obstacles(now, cfg)
+    that lie outside the predicted region of every kept belief of ``predicted [K]`` (the
+    beliefs a plan was made with, ``predicted_beliefs`` to now): the squared Mahalanobis
+    distance of the centres exceeds ``gate`` under the predicted covariance (``S_j``
+    grown by the prediction variance for the time since it was perceived, as
+    ``risk.pose_checks`` grows it) plus the new belief's own."""
+    keep_planned, keep_now = risk_lib.kept_obstacles(predicted, cfg), risk_lib.kept_obstacles(now, cfg)
     grow = risk_lib.prediction_variance(predicted.age, cfg.prediction_accel_std**2, cfg.prediction_horizon)
-    heading = jnp.stack([jnp.cos(planned.yaw), jnp.sin(planned.yaw)], -1)  # [K, 2]
+    heading = jnp.stack([jnp.cos(predicted.yaw), jnp.sin(predicted.yaw)], -1)  # [K, 2]
     along = grow[:, None, None] * heading[:, :, None] * heading[:, None, :]
     cov = (risk_lib.obstacle_covariance(predicted, cfg) + along)[:, None] + risk_lib.obstacle_covariance(now, cfg)[None]
     gap = now.centre[None, :, :] - predicted.centre[:, None, :]  # [K planned, K now, 2]
@@ -91,7 +91,7 @@ def surprised(path: Path, planned: ObstacleBelief, problem: Problem, elapsed: ja
     rest of ``path`` fails against ``planned`` predicted to now together with the
     unexpected beliefs (checked only then)."""
     now, predicted = problem.obstacles, predicted_beliefs(planned, elapsed, cfg)
-    surprise = unexpected(planned, predicted, now, cfg, gate)
+    surprise = unexpected(predicted, now, cfg, gate)
 
     def fails() -> jax.Array:
         world = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), predicted, now.replace(valid=surprise))

@@ -41,7 +41,7 @@ def test_unexpected_beliefs_are_those_outside_every_kept_predicted_gate():
     # Half of the new beliefs are the planned ones moved on at their velocity plus a little noise.
     moved = planned.centre + planned.velocity * elapsed + jnp.asarray(rng.normal(0, 0.3, (k, 2)), jnp.float32)
     now = now.replace(centre=jnp.where((jnp.arange(k) % 2 == 0)[:, None], moved, now.centre))
-    got = np.asarray(events.unexpected(planned, events.predicted_beliefs(planned, elapsed, CV), now, CV))
+    got = np.asarray(events.unexpected(events.predicted_beliefs(planned, elapsed, CV), now, CV))
 
     def covariance(b, j):
         rot = np.array([[np.cos(b.yaw[j]), -np.sin(b.yaw[j])], [np.sin(b.yaw[j]), np.cos(b.yaw[j])]])
@@ -81,7 +81,7 @@ def straight_plan():
 
 def _unexpected(planned_problem, problem, elapsed, cfg):
     planned = planned_problem.obstacles
-    return events.unexpected(planned, events.predicted_beliefs(planned, elapsed, cfg), problem.obstacles, cfg)
+    return events.unexpected(events.predicted_beliefs(planned, elapsed, cfg), problem.obstacles, cfg)
 
 
 def _later(problem, path, elapsed, cars):
