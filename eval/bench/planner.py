@@ -98,6 +98,14 @@ def _single(cfg, keys, problems, n: int, repeats: int) -> dict:
     }
 
 
+def useful_iteration_fraction(iterations: np.ndarray, group: int) -> float:
+    """Share of the tree iterations (Alg. 1 samples) a batch evaluates that belong to a
+    member still planning, with ``group`` problems in lock-step (``vmap``): a group runs as
+    many iterations as its longest member (1 for the sequential map, ``group = 1``)."""
+    per_group = np.asarray(iterations).reshape(-1, group)
+    return float(per_group.sum() / max(int((per_group.max(1) * group).sum()), 1))
+
+
 def _throughput(cfg, keys, problems, repeats: int) -> tuple[dict, PlanResult]:
     """Plans per second of ``make_batch_planner`` strategies on the batch, and its results."""
     b = keys.shape[0]
@@ -111,7 +119,8 @@ def _throughput(cfg, keys, problems, repeats: int) -> tuple[dict, PlanResult]:
         results = jax.block_until_ready(fn(keys, problems))
         compile_s = time.perf_counter() - t0
         seconds = _fastest(lambda: jax.block_until_ready(fn(keys, problems)), repeats)
-        out[name] = {"compile_and_first_run_s": compile_s, "seconds": seconds, "plans_per_s": b / seconds}
+        out[name] = {"compile_and_first_run_s": compile_s, "seconds": seconds, "plans_per_s": b / seconds,
+                     "useful_iteration_fraction": useful_iteration_fraction(results.stats.iterations, group)}
     # Both cores: the map strategy on two halves from two host threads (XLA runs one
     # sequential computation per call; the calls run concurrently).
     fn = jax.jit(make_batch_planner(cfg))
