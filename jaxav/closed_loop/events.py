@@ -17,8 +17,8 @@ shows makes the plan fail (``surprised``):
    (``predicted_beliefs``) together with the unexpected ones.
 
 Neither test alone will do. Every frame draws new perception noise, so the rest of a
-plan made near its risk bound fails a re-check against the raw frame about every other
-frame while each belief stays where its prediction put it (the plan was checked
+plan made near its risk bound fails a re-check against the raw frame in about one
+frame in three while each belief stays where its prediction put it (the plan was checked
 against a distribution that covers those draws); and most unexpected beliefs are
 false positives or vehicles far from the path that change nothing the plan relies on.
 The corrected world is conservative: a vehicle that left its region is in it twice,

@@ -15,8 +15,8 @@ of the scenario, the motion noise and the perception), compared with the bound
 ``1 - p_safe`` that the planner's chance constraint promises per waypoint;
 ``min_clearance`` (m, mean over trials of the smallest distance to any vehicle),
 ``time_to_goal`` (s, over the arrived trials), ``off_road``, the plans' outcomes
-(``cycles_*``, over the cycles that planned; ``cycles_triggered``: planned early, the
-rest of the last plan having failed its re-check against a newer frame), and the
+(``cycles_*``, over the cycles that planned; ``cycles_triggered``: planned early, a
+newer frame having surprised the last plan, ``events.surprised``), and the
 circumstances of the collisions (over the collided trials): ``hit_from_behind`` (the
 vehicle hit had its centre behind the ego's: the traffic ran into the ego),
 ``hit_unperceived`` (the last cycle's beliefs did not hold it), ``hit_on_fallback`` /
