@@ -12,12 +12,46 @@ import math
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 
 def wrap_angle(angle: jax.Array) -> jax.Array:
-    """Wraps angles to [-pi, pi). Operators only: a NumPy array gives a NumPy array (the
-    host-side KITTI code), a JAX array a JAX array."""
-    return (angle + math.pi) % (2.0 * math.pi) - math.pi
+    """Wraps angles to [-pi, pi). A NumPy array or a Python number gives NumPy (the
+    host-side KITTI code, in its precision), a JAX array a JAX array. Written with
+    ``floor``: on a CPU ``%`` on floats is a scalar ``fmod`` call per element, ten times
+    the cost, in the planner's inner loop."""
+    floor = np.floor if isinstance(angle, (np.ndarray, np.generic, float, int)) else jnp.floor
+    return angle - 2.0 * math.pi * floor((angle + math.pi) / (2.0 * math.pi))
+
+
+def fast_atan2(y: jax.Array, x: jax.Array) -> jax.Array:
+    """``atan2`` to float32 accuracy (polynomial of Abramowitz & Stegun 4.4.49, error
+    below 1e-6 rad). It vectorises on a CPU, where ``jnp.arctan2`` is a scalar library
+    call per element, ten times the cost (the planner's node ranking and steering)."""
+    ax, ay = jnp.abs(x), jnp.abs(y)
+    a = jnp.minimum(ax, ay) / jnp.maximum(jnp.maximum(ax, ay), 1e-30)
+    s = a * a
+    poly = 0.0
+    for c in (0.0028662257, -0.0161657367, 0.0429096138, -0.0752896400, 0.1065626393, -0.1420889944, 0.1999355085,
+              -0.3333314528, 1.0):
+        poly = poly * s + c
+    r = poly * a
+    r = jnp.where(ay > ax, 0.5 * jnp.pi - r, r)
+    r = jnp.where(x < 0, jnp.pi - r, r)
+    return jnp.where(y < 0, -r, r)
+
+
+def fast_tan(angle: jax.Array) -> jax.Array:
+    """``tan`` for ``|angle| <= pi / 4`` (a steering angle) to float32 accuracy: the
+    Cephes ``tanf`` polynomial ``x + x^3 P(x^2)`` without its range reduction (relative
+    error below 1e-6 there; wrong outside). ``jnp.tan`` is a scalar library call per
+    element on a CPU."""
+    z = angle * angle
+    poly = 0.0
+    for c in (9.38540185543e-3, 3.11992232697e-3, 2.44301354525e-2, 5.34112807005e-2, 1.33387994085e-1,
+              3.33331568548e-1):
+        poly = poly * z + c
+    return angle + angle * z * poly
 
 
 def rotation_2d(yaw: jax.Array) -> jax.Array:

@@ -138,3 +138,26 @@ def test_bev_box_distance_against_shapely():
     oracle = np.array([_polygon(x).distance(_polygon(y)) for x, y in zip(a, b)])
     assert 0.2 < np.mean(oracle > 0) < 0.9
     np.testing.assert_allclose(got, oracle, atol=1e-4)
+
+
+def test_fast_atan2_is_float32_accurate():
+    y, x = np.random.default_rng(0).normal(size=(2, 10_000))
+    y[:3], x[:3] = (0.0, 1.0, -1.0), (-1.0, 0.0, 0.0)  # on the axes
+    np.testing.assert_allclose(G.fast_atan2(jnp.asarray(y), jnp.asarray(x)), np.arctan2(y, x), atol=1e-6)
+
+
+def test_fast_tan_is_float32_accurate_up_to_a_quarter_turn():
+    angle = np.linspace(-np.pi / 4, np.pi / 4, 10_001)
+    np.testing.assert_allclose(G.fast_tan(jnp.asarray(angle, jnp.float32)), np.tan(angle), rtol=1e-6, atol=1e-7)
+
+
+@pytest.mark.parametrize("as_jax", [False, True])
+def test_wrap_angle_matches_the_remainder_form(as_jax):
+    angle = np.concatenate([np.random.default_rng(1).uniform(-20.0, 20.0, 1000), [-np.pi, 0.0, np.pi, 3 * np.pi]])
+    expected = np.mod(angle + np.pi, 2 * np.pi) - np.pi
+    got = G.wrap_angle(jnp.asarray(angle, jnp.float32) if as_jax else angle)
+    assert isinstance(got, jax.Array) == as_jax
+    assert np.all((np.asarray(got) >= -np.pi - 1e-6) & (np.asarray(got) < np.pi + 1e-6))
+    np.testing.assert_allclose(np.cos(got), np.cos(expected), atol=1e-5)  # equal up to a whole turn at +-pi
+    interior = np.abs(np.abs(expected) - np.pi) > 1e-4
+    np.testing.assert_allclose(np.asarray(got)[interior], expected[interior], atol=1e-5 if as_jax else 1e-12)

@@ -14,7 +14,7 @@ from typing import Callable
 import jax
 import jax.numpy as jnp
 
-from jaxav.geometry import points_in_boxes, wrap_angle
+from jaxav.geometry import fast_atan2, points_in_boxes, wrap_angle
 from jaxav.planning import prediction as prediction_lib
 from jaxav.planning import risk as risk_lib
 from jaxav.planning import tree as tree_lib
@@ -22,23 +22,6 @@ from jaxav.planning.config import PlannerConfig
 from jaxav.planning.problem import passes_checks
 from jaxav.planning.steer import any_in_batch, extend, node_checks
 from jaxav.planning.types import Path, PlanResult, PlanStats, Problem
-
-
-def fast_atan2(y: jax.Array, x: jax.Array) -> jax.Array:
-    """``atan2`` to float32 accuracy (polynomial of Abramowitz & Stegun 4.4.49, error
-    below 1e-6 rad). It vectorises on a CPU, where ``jnp.arctan2`` is a scalar library
-    call that costs more than the rest of the node ranking."""
-    ax, ay = jnp.abs(x), jnp.abs(y)
-    a = jnp.minimum(ax, ay) / jnp.maximum(jnp.maximum(ax, ay), 1e-30)
-    s = a * a
-    poly = 0.0
-    for c in (0.0028662257, -0.0161657367, 0.0429096138, -0.0752896400, 0.1065626393, -0.1420889944, 0.1999355085,
-              -0.3333314528, 1.0):
-        poly = poly * s + c
-    r = poly * a
-    r = jnp.where(ay > ax, 0.5 * jnp.pi - r, r)
-    r = jnp.where(x < 0, jnp.pi - r, r)
-    return jnp.where(y < 0, -r, r)
 
 
 def _turn_and_distance(states: jax.Array, point: jax.Array) -> tuple[jax.Array, jax.Array]:

@@ -22,7 +22,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from jaxav.geometry import wrap_angle
+from jaxav.geometry import fast_atan2, wrap_angle
 from jaxav.planning import risk as risk_lib
 from jaxav.planning import stopping
 from jaxav.planning.config import PlannerConfig
@@ -35,7 +35,7 @@ from jaxav.sim import dynamics
 def tracking_errors(state: jax.Array, target: jax.Array) -> jax.Array:
     """``[2]``: heading error to the target (rad, wrapped) and distance to it (m)."""
     delta = target - state[:2]
-    heading_error = wrap_angle(jnp.arctan2(delta[1], delta[0]) - state[2])
+    heading_error = wrap_angle(fast_atan2(delta[1], delta[0]) - state[2])
     return jnp.stack([heading_error, jnp.sqrt(jnp.sum(delta**2))])
 
 

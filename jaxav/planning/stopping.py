@@ -65,7 +65,7 @@ import jax
 import jax.numpy as jnp
 
 from jaxav.datatypes import ObstacleBelief, Road
-from jaxav.geometry import wrap_angle
+from jaxav.geometry import fast_atan2, fast_tan, wrap_angle
 from jaxav.planning import prediction as prediction_lib
 from jaxav.planning import risk as risk_lib
 from jaxav.planning.config import PlannerConfig
@@ -91,7 +91,7 @@ def lane_centre_heading(state: jax.Array, lane_y: jax.Array, cfg: PlannerConfig)
     """``[]`` rad: the heading from ``state`` towards the centre line at ``y = lane_y``,
     ``stop_preview`` s (at least ``MIN_PREVIEW`` m) ahead along the road."""
     lookahead = jnp.maximum(state[3] * cfg.stop_preview, MIN_PREVIEW)
-    return jnp.arctan2(lane_y - state[1], lookahead)
+    return fast_atan2(lane_y - state[1], lookahead)
 
 
 def stop_control(state: jax.Array, lane_y: jax.Array, cfg: PlannerConfig, decel: float | None = None) -> jax.Array:
@@ -131,7 +131,7 @@ def stop_poses(state: jax.Array, lane_y: jax.Array, cfg: PlannerConfig) -> tuple
     def step(s, h):
         steer = stop_control(s, lane_y, cfg)[1]
         v_mid = s[3] - 0.5 * cfg.stop_decel * h
-        yaw_rate = v_mid / cfg.vehicle.wheelbase * jnp.tan(steer)
+        yaw_rate = v_mid / cfg.vehicle.wheelbase * fast_tan(steer)
         yaw_mid = s[2] + 0.5 * yaw_rate * h
         nxt = jnp.stack([s[0] + v_mid * jnp.cos(yaw_mid) * h, s[1] + v_mid * jnp.sin(yaw_mid) * h,
                          wrap_angle(s[2] + yaw_rate * h), jnp.maximum(s[3] - cfg.stop_decel * h, 0.0)])

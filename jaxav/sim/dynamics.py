@@ -12,11 +12,13 @@ covariance with the Jacobian of ``f`` (Eq. 17, see ``pose_jacobian``).
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import jax
 import jax.numpy as jnp
 
-from jaxav.geometry import wrap_angle
+from jaxav.config import check_fields
+from jaxav.geometry import fast_tan, wrap_angle
 
 
 @dataclasses.dataclass(frozen=True)
@@ -28,6 +30,14 @@ class VehicleParams:
     max_accel: float = 3.0  # m/s^2
     max_decel: float = 6.0  # m/s^2 (magnitude)
     max_speed: float = 20.0  # m/s
+
+    def __post_init__(self):
+        check_fields(self, [
+            (self.wheelbase > 0.0, "wheelbase", "must be positive"),
+            (0.0 < self.max_steer <= math.pi / 4, "max_steer", "must lie in (0, pi/4] (the steering of geometry.fast_tan)"),
+            (self.max_accel > 0.0 and self.max_decel > 0.0, "max_accel", "accelerations must be positive"),
+            (self.max_speed > 0.0, "max_speed", "must be positive"),
+        ])
 
 
 def clip_control(control: jax.Array, params: VehicleParams) -> jax.Array:
@@ -50,7 +60,7 @@ def step(state: jax.Array, control: jax.Array, dt: float, params: VehicleParams)
     x, y, yaw, v = state
     x_next = x + v * jnp.cos(yaw) * dt
     y_next = y + v * jnp.sin(yaw) * dt
-    yaw_next = wrap_angle(yaw + v / params.wheelbase * jnp.tan(steer) * dt)
+    yaw_next = wrap_angle(yaw + v / params.wheelbase * fast_tan(steer) * dt)
     v_next = jnp.clip(v + accel * dt, 0.0, params.max_speed)
     return jnp.stack([x_next, y_next, yaw_next, v_next])
 

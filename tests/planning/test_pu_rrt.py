@@ -286,11 +286,13 @@ def test_numpy_baseline_grows_the_same_tree():
     np.testing.assert_allclose(result.path.states[:int(result.path.length)], base["path"], atol=2e-3)
 
 
-def test_replanning_keeps_a_still_valid_previous_path(plan, lane_change):
-    first = plan(jax.random.key(0), lane_change)
+def test_replanning_keeps_a_still_valid_previous_path(lane_change):
+    # Planned and replanned in one program: two compilations of the same plan may round
+    # differently (the suite's XLA flags, tests/conftest.py) and grow different trees.
     empty = Path.empty(CFG.max_path_len)
-    replan = jax.jit(make_replanner(CFG))
-    fresh = replan(jax.random.key(0), lane_change, empty)
+    first, fresh = jax.jit(lambda key, problem: (make_planner(CFG)(key, problem),
+                                                 make_replanner(CFG)(key, problem, empty)))(
+        jax.random.key(0), lane_change)
     assert not bool(fresh.reused_previous)
     np.testing.assert_array_equal(fresh.path.states, first.path.states)
     # One cycle later (3 waypoints driven, traffic moved on): a replanner with one short

@@ -8,18 +8,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxav.planning import PlannerConfig, risk
-from jaxav.planning.pu_rrt import fast_atan2
 from jaxav.planning.steer import control, extend, step_with_covariance, tracking_errors
 from jaxav.planning.tree import StartNodes
 from jaxav.sim import dynamics
 from tests.planning.conftest import make_problem
 
 CFG = PlannerConfig()
-
-
-def test_fast_atan2_is_float32_accurate():
-    y, x = np.random.default_rng(0).normal(size=(2, 10_000))
-    np.testing.assert_allclose(fast_atan2(jnp.asarray(y), jnp.asarray(x)), np.arctan2(y, x), atol=1e-6)
 
 
 def test_closed_loop_covariance_uses_the_jacobian_of_model_and_steering_law():
