@@ -78,6 +78,7 @@ class PlannerConfig:
     prediction_steps: int = 30  # ... and its number of steps (then the last predicted speed is held)
     # Inevitable collision states (stopping.py): every node must be able to stop safely.
     stop_check: bool = True  # each node's stopping manoeuvre is checked like a node (False: the paper's planner)
+    stop_batch: int = 4  # nodes whose stops are checked together (speed only: the tree does not depend on it)
     stop_decel: float = 4.0  # m/s^2, braking of the stopping manoeuvre
     stop_points: int = 3  # poses checked along the manoeuvre every 1/stop_points of its duration, ...
     stop_distance_points: int = 4  # ... and every 1/stop_distance_points of its distance (the rest pose once)
@@ -111,6 +112,7 @@ class PlannerConfig:
             (self.prediction_steps > 0, "prediction_steps", "must be positive"),
             (self.stop_decel > 0.0, "stop_decel", "must be positive"),
             (self.stop_points > 0, "stop_points", "must be positive"),
+            (self.stop_batch > 0, "stop_batch", "must be positive"),
             (self.stop_distance_points > 0, "stop_distance_points", "must be positive"),
             (self.follower_decel > 0.0, "follower_decel", "must be positive"),
             (self.leader_decel is None or self.leader_decel > 0.0, "leader_decel", "must be positive or None"),

@@ -3,7 +3,16 @@ and the distance to the target drives the bicycle model (``jaxav.sim.dynamics.st
 dt 0.1 s, speed and steering limits) for at most ``max_steps`` steps; the pose
 covariance is propagated with the Jacobian of that closed-loop step (Eq. 17), and each
 step is checked for road bounds, collision with the nominal boxes and the chance
-constraint (Eq. 23). A branch keeps its feasible prefix.
+constraint (Eq. 23), and whether it can stop safely (``can_stop``). A branch keeps its
+feasible prefix.
+
+The stop check is most of a node's cost (the manoeuvre integrated to rest and checked
+at seven poses, towards each of two lanes) and on a CPU a vmapped function costs about
+the same per lane whether or not its result is used. So each step checks the stops of
+only the lanes whose step passed everything else, ``stop_batch`` at a time
+(``on_selected``), and the stop towards the second lane only where the first fails
+(about 6% of the tree's nodes on the benchmark scenes): the tree is the same as with
+both stops of every lane checked (tested), at a third of the cost.
 
 Padding: the ``M`` lanes advance together one step per loop iteration and the loop
 exits as soon as every lane has stopped, so branches that all die after two steps cost
@@ -107,13 +116,14 @@ class Lanes:
 
 def node_checks(
     state: jax.Array, cov: jax.Array, time: jax.Array, spent: jax.Array, problem: Problem, obstacle_cov: jax.Array,
-    keep: jax.Array, cfg: PlannerConfig, prediction: Prediction | None = None,
+    keep: jax.Array, cfg: PlannerConfig, prediction: Prediction | None = None, stop: bool = True,
 ) -> tuple[jax.Array, jax.Array]:
     """Risk ``[]`` (Eq. 22) and feasibility ``[]`` of a node at ``state [4]`` with pose
     covariance ``cov [3, 3]``, ``time`` s after the root and ``spent`` risk summed on the
     path before it: on the road, free of the nominal boxes, within the chance
-    constraint (``risk.chance_ok``), and, with ``stop_check``, able to stop safely
-    (``stopping.stop_checks``: one of its two stopping manoeuvres passes the same tests).
+    constraint (``risk.chance_ok``), and, with ``stop_check`` (and ``stop``: ``extend``
+    checks the stops itself, of the nodes that pass the rest only), able to stop safely
+    (``can_stop``: one of its two stopping manoeuvres passes the same tests).
 
     With ``stop_check`` the vehicles wholly behind the node in its lane
     (``stopping.followers``, as predicted to ``time``) are left to the stop
@@ -129,11 +139,23 @@ def node_checks(
     r, collision = risk_lib.checks_with_prediction(state[:3], cov, time, half, problem.obstacles, obstacle_cov, ahead,
                                                    cfg, moved=moved)
     ok = problem.road.contains(state[:3], half) & ~collision & risk_lib.chance_ok(r, spent, problem.risk_bound, cfg)
-    if cfg.stop_check:
-        stop_risk, stop_free = stopping.stop_checks(state, cov, time, half, problem, obstacle_cov, keep, cfg,
-                                                    prediction)
-        ok = ok & jnp.any(stopping.stop_ok(stop_risk, stop_free, spent + r, problem.risk_bound, cfg))
+    if cfg.stop_check and stop:
+        ok = ok & jnp.any(jnp.stack([can_stop(lane, state, cov, time, spent + r, problem, obstacle_cov, keep, cfg,
+                                              prediction) for lane in range(2)]))
     return r, ok
+
+
+def can_stop(
+    lane: int, state: jax.Array, cov: jax.Array, time: jax.Array, spent: jax.Array, problem: Problem,
+    obstacle_cov: jax.Array, keep: jax.Array, cfg: PlannerConfig, prediction: Prediction | None = None,
+) -> jax.Array:
+    """``[]`` bool: the node's stop towards its ``lane``-th (0 or 1) ``stopping.stop_lanes``
+    is free and within the chance constraint after ``spent``, the risk summed on the path
+    up to the node itself (``stopping.stop_check``, ``stopping.stop_ok``)."""
+    lane_y = stopping.stop_lanes(state, problem.road)[lane]
+    risk, free = stopping.stop_check(state, cov, time, lane_y, problem.ego_half_extent, problem, obstacle_cov, keep,
+                                     cfg, prediction)
+    return stopping.stop_ok(risk[None], free[None], spent, problem.risk_bound, cfg)[0]
 
 
 def any_in_batch(flag: jax.Array, batch_axis: str | None) -> jax.Array:
@@ -144,6 +166,30 @@ def any_in_batch(flag: jax.Array, batch_axis: str | None) -> jax.Array:
     if batch_axis is None:
         return flag
     return jax.lax.psum(flag.astype(jnp.int32), batch_axis) > 0
+
+
+def on_selected(fn, selected: jax.Array, args: tuple, width: int, batch_axis: str | None = None) -> jax.Array:
+    """``fn`` (one entry's args to a ``[]`` bool) on the entries of ``args`` (arrays ``[M,
+    ...]``) where ``selected [M]``, ``width`` entries at a time in ``ceil(count / width)``
+    rounds of a while loop; False elsewhere. On a CPU a vmapped function costs about the
+    same per entry whether or not its result is used, so an expensive check (the stop
+    check: 2-4 us a node) is paid only where it decides something. ``batch_axis``: see
+    ``any_in_batch`` (a round with nothing selected writes nothing)."""
+    m = selected.shape[0]
+    rank = jnp.cumsum(selected) - 1  # [M] position among the selected entries
+    rounds = (jnp.sum(selected) + width - 1) // width
+
+    def one_round(carry):
+        r, out = carry
+        slot = jnp.where(selected & (rank // width == r), rank % width, width)  # [M] its place in this round
+        entry = jnp.zeros(width, jnp.int32).at[slot].set(jnp.arange(m, dtype=jnp.int32), mode="drop")
+        used = jnp.zeros(width, bool).at[slot].set(True, mode="drop")
+        result = jax.vmap(fn)(*[a[entry] for a in args])
+        return r + 1, out.at[jnp.where(used, entry, m)].set(result, mode="drop")
+
+    _, out = jax.lax.while_loop(lambda c: any_in_batch(c[0] < rounds, batch_axis), one_round,
+                                (jnp.asarray(0, rounds.dtype), jnp.zeros(m, bool)))
+    return out
 
 
 def _facing(state: jax.Array, target: jax.Array, cfg: PlannerConfig) -> jax.Array:
@@ -179,7 +225,7 @@ def extend(
         # (trigonometry included) inside every fused consumer.
         nxt, ncov, errors_now = jax.lax.optimization_barrier(
             step_with_covariance(state, cov, target, prev_errors, cfg))
-        r, feasible = node_checks(nxt, ncov, time, spent, problem, obstacle_cov, keep, cfg, prediction)
+        r, feasible = node_checks(nxt, ncov, time, spent, problem, obstacle_cov, keep, cfg, prediction, stop=False)
         feasible = feasible & (depth < cfg.max_path_len)
         at_goal = jnp.sum((nxt[:2] - goal) ** 2) <= problem.goal_radius**2
         errors = tracking_errors(nxt, target)
@@ -196,6 +242,15 @@ def extend(
         nxt, ncov, err, r, feasible, at_goal, done = jax.vmap(lane_step)(
             lanes.state, lanes.cov, lanes.prev_errors, targets, reach, time, depth, lanes.risk_sum)
         risk_sum = lanes.risk_sum + r
+        if cfg.stop_check:  # the stops of the steps that pass the rest; the second lane's where the first fails
+            nodes = (nxt, ncov, time, risk_sum)
+
+            def towards(lane):
+                return lambda *node: can_stop(lane, *node, problem, obstacle_cov, keep, cfg, prediction)
+
+            first = on_selected(towards(0), running & feasible, nodes, cfg.stop_batch, batch_axis)
+            second = on_selected(towards(1), running & feasible & ~first, nodes, cfg.stop_batch, batch_axis)
+            feasible = feasible & (first | second)
         kept = running & feasible
         phase = jnp.minimum(lanes.phase, Lanes.TO_GOAL)
         slot = jnp.where(running, lanes.step, s_max)  # stopped lanes write nothing

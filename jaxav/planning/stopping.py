@@ -11,7 +11,7 @@ or stopped car close ahead can turn back instead of braking into it (re-choosing
 lane of the centre at every step, as this law did before, turned such stops into that
 car at 9 m/s). It is used twice, with one rule:
 
-1. **The planner's check** (``stop_checks``, in ``steer.extend`` for every node, as
+1. **The planner's check** (``stop_check``, in ``steer.extend`` for every node, as
    CL-RRT proper does): from a node's state the manoeuvre towards each of the two
    lanes is integrated to rest (``stop_poses``: ``SUBSTEPS`` midpoint-rule steps
    between checked poses; speed falls linearly, so the distance ``v^2 / (2 a)`` is
@@ -63,6 +63,7 @@ import dataclasses
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from jaxav.datatypes import ObstacleBelief, Road
 from jaxav.geometry import fast_atan2, fast_tan, wrap_angle
@@ -112,12 +113,11 @@ def stop_times(speed: jax.Array, cfg: PlannerConfig) -> jax.Array:
     d)) / a``), the rest time once. Equal times alone put the first pose 5/18 ``v^2 /
     a`` ahead, 12 m at 13 m/s, past a stopped car closer than that; equal distances
     alone leave the last quarter of the distance, half the time, unchecked against
-    the cars moving alongside."""
-    duration = speed / cfg.stop_decel
-    by_time = duration * jnp.arange(1, cfg.stop_points + 1) / cfg.stop_points
-    fraction = jnp.arange(1, cfg.stop_distance_points) / cfg.stop_distance_points
-    by_distance = duration * (1.0 - jnp.sqrt(1.0 - fraction))
-    return jnp.sort(jnp.concatenate([by_time, by_distance]))
+    the cars moving alongside. Both are fractions of the duration, sorted once here
+    (a sort per node costs a tenth of the stop check)."""
+    by_time = np.arange(1, cfg.stop_points + 1) / cfg.stop_points
+    by_distance = 1.0 - np.sqrt(1.0 - np.arange(1, cfg.stop_distance_points) / cfg.stop_distance_points)
+    return speed / cfg.stop_decel * jnp.asarray(np.sort(np.concatenate([by_time, by_distance])), jnp.float32)
 
 
 def stop_poses(state: jax.Array, lane_y: jax.Array, cfg: PlannerConfig) -> tuple[jax.Array, jax.Array]:
@@ -176,46 +176,52 @@ def braking_time(elapsed: jax.Array, speed: jax.Array, decel: float) -> jax.Arra
     return t - 0.5 * decel * t * t / jnp.maximum(speed, 1e-6)
 
 
-def stop_checks(
-    state: jax.Array, cov: jax.Array, time: jax.Array, ego_half: jax.Array, problem: Problem,
+def stop_check(
+    state: jax.Array, cov: jax.Array, time: jax.Array, lane_y: jax.Array, ego_half: jax.Array, problem: Problem,
     obstacle_cov: jax.Array, keep: jax.Array, cfg: PlannerConfig, prediction: Prediction | None = None,
 ) -> tuple[jax.Array, jax.Array]:
-    """The stopping manoeuvres from a node towards each of its two ``stop_lanes``
-    (module docstring): ``risk [2, n + 1]`` (Eq. 22 at each checked pose, ``stop_poses``, the
-    node's covariance ``cov [3, 3]``, obstacles as ``prediction`` has them at ``time`` s
-    plus the pose's time, followers braking from their predicted speed at ``time``, and
-    leaders with ``leader_decel``) and ``ok [2]`` (every pose on the road and free of the
-    nominal boxes). ``stop_ok`` says which of the two the node can take."""
+    """The stopping manoeuvre from a node towards the centre line ``lane_y`` (module
+    docstring): ``risk [n + 1]`` (Eq. 22 at each checked pose, ``stop_poses``, the node's
+    covariance ``cov [3, 3]``, obstacles as ``prediction`` has them at ``time`` s plus the
+    pose's time, followers braking from their predicted speed at ``time``, and leaders
+    with ``leader_decel``) and ``free []`` (every pose on the road and free of the
+    nominal boxes)."""
     obs = problem.obstacles
     at_node = prediction_lib.cv_time(prediction, time)
     behind = followers(state[:3], at_node, ego_half, obs)
     ahead = None if cfg.leader_decel is None else leaders(state[:3], at_node, ego_half, obs)
     ratio = prediction_lib.speed_ratio(prediction, time)  # [K] predicted over believed speed at the node
     speed = ratio * jnp.sqrt(jnp.sum(obs.velocity**2, -1))
+    poses, elapsed = stop_poses(state, lane_y, cfg)
 
-    def towards(lane_y):
-        poses, elapsed = stop_poses(state, lane_y, cfg)
+    def one(pose, dt):
+        # Followers brake (and leaders with leader_decel); the others move on as predicted
+        # until the ego is at rest (the rest pose is checked against them once, at the end
+        # of the stop). Moved in time at the believed velocity (prediction.py).
+        def braking(decel):
+            return at_node + ratio * braking_time(dt, speed, decel)
 
-        def one(pose, dt):
-            # Followers brake (and leaders with leader_decel); the others move on as predicted
-            # until the ego is at rest (the rest pose is checked against them once, at the end
-            # of the stop). Moved in time at the believed velocity (prediction.py).
-            def braking(decel):
-                return at_node + ratio * braking_time(dt, speed, decel)
+        until = time + jnp.minimum(dt, elapsed[-2])
+        moved, t = prediction_lib.cv_time(prediction, until), until
+        if ahead is not None:
+            moved, t = jnp.where(ahead, braking(cfg.leader_decel), moved), jnp.where(ahead, time + dt, t)
+        moved, t = jnp.where(behind, braking(cfg.follower_decel), moved), jnp.where(behind, time + dt, t)
+        r, collision = risk_lib.checks_with_prediction(pose, cov, t, ego_half, obs, obstacle_cov, keep, cfg,
+                                                       moved=moved)
+        return r, ~collision & problem.road.contains(pose, ego_half)
 
-            until = time + jnp.minimum(dt, elapsed[-2])
-            moved, t = prediction_lib.cv_time(prediction, until), until
-            if ahead is not None:
-                moved, t = jnp.where(ahead, braking(cfg.leader_decel), moved), jnp.where(ahead, time + dt, t)
-            moved, t = jnp.where(behind, braking(cfg.follower_decel), moved), jnp.where(behind, time + dt, t)
-            r, collision = risk_lib.checks_with_prediction(pose, cov, t, ego_half, obs, obstacle_cov, keep, cfg,
-                                                           moved=moved)
-            return r, ~collision & problem.road.contains(pose, ego_half)
+    r, ok = jax.vmap(one)(poses, elapsed)
+    return r, jnp.all(ok)
 
-        r, ok = jax.vmap(one)(poses, elapsed)
-        return r, jnp.all(ok)
 
-    return jax.vmap(towards)(stop_lanes(state, problem.road))
+def stop_checks(
+    state: jax.Array, cov: jax.Array, time: jax.Array, ego_half: jax.Array, problem: Problem,
+    obstacle_cov: jax.Array, keep: jax.Array, cfg: PlannerConfig, prediction: Prediction | None = None,
+) -> tuple[jax.Array, jax.Array]:
+    """``stop_check`` towards each of the node's two ``stop_lanes``: ``risk [2, n + 1]``
+    and ``free [2]``. ``stop_ok`` says which of the two the node can take."""
+    return jax.vmap(lambda lane_y: stop_check(state, cov, time, lane_y, ego_half, problem, obstacle_cov, keep, cfg,
+                                              prediction))(stop_lanes(state, problem.road))
 
 
 def stop_ok(risk: jax.Array, free: jax.Array, spent: jax.Array, bound: jax.Array, cfg: PlannerConfig) -> jax.Array:

@@ -8,7 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxav.planning import PlannerConfig, risk
-from jaxav.planning.steer import control, extend, step_with_covariance, tracking_errors
+from jaxav.planning.steer import control, extend, node_checks, on_selected, step_with_covariance, tracking_errors
 from jaxav.planning.tree import StartNodes
 from jaxav.sim import dynamics
 from tests.planning.conftest import make_problem
@@ -72,6 +72,51 @@ def test_a_branch_that_dies_early_costs_its_own_steps_not_thirty():
     np.testing.assert_array_equal(branch.length, kept)
     assert 1 <= kept <= 3 and int(connect.length.sum()) == 0
     assert int(lane_steps) == int(live) == m * (kept + 2)
+
+
+def test_on_selected_evaluates_only_the_selected_entries_in_rounds():
+    rng = np.random.default_rng(0)
+    values = rng.normal(size=11).astype(np.float32)
+    for selected in (rng.random(11) < 0.6, np.zeros(11, bool), np.ones(11, bool)):
+        for width in (1, 3, 4, 11, 16):
+            calls = []
+
+            def positive(x):
+                calls.append(x.shape)  # traced once, for one entry
+                return x > 0
+
+            got = jax.jit(lambda v, s, w=width: on_selected(positive, s, (v,), w))(values, selected)
+            np.testing.assert_array_equal(got, selected & (values > 0))
+            assert calls == [()]
+
+
+def test_the_stop_batch_does_not_change_the_extension():
+    """The stops are checked for the steps that pass the rest only, ``stop_batch`` at a
+    time: the branches equal those of every node checked in full (``node_checks``)."""
+    problem = make_problem([(20.0, 1, 2.0), (10.0, 2, 8.0), (14.0, 0, 7.0)])
+    m = 8
+    outs = [run_extend(problem, jnp.array([30.0, 9.0]), jnp.ones(m, bool), dataclasses.replace(CFG, stop_batch=b))
+            for b in (1, 3, m)]
+    for out in outs[1:]:  # the same steps kept (the same program but for the batch, which may round apart)
+        for a, b in zip(outs[0][:2], out[:2]):
+            np.testing.assert_array_equal(a.length, b.length)
+            np.testing.assert_allclose(a.state, b.state, atol=1e-5)
+    branch = outs[0][0]
+    keep, s_j = risk.kept_obstacles(problem.obstacles, CFG), risk.obstacle_covariance(problem.obstacles, CFG)
+    full = jax.jit(jax.vmap(lambda s, c, t, b: node_checks(s, c, t, b, problem, s_j, keep, CFG)[1]))
+    assert int(branch.length.sum()) > 0
+    cut = 0
+    for lane in range(m):
+        # Every kept step passes in full; the step after the prefix, where one was taken
+        # (a lane that ended on a kept step records nothing after it), fails in full.
+        n = int(branch.length[lane]) + 1
+        spent = branch.risk_sum[lane, :n] - branch.risk[lane, :n]
+        ok = np.asarray(full(branch.state[lane, :n], branch.cov[lane, :n], branch.time[lane, :n], spent))
+        assert ok[:-1].all()
+        if n <= CFG.max_steps and float(branch.time[lane, n - 1]) > 0:
+            assert not ok[-1]
+            cut += 1
+    assert cut > 0
 
 
 def test_kept_prefix_is_feasible_and_consecutive():
