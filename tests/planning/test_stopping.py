@@ -4,6 +4,7 @@ and beyond reach, braking followers."""
 
 import dataclasses
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -54,6 +55,39 @@ def test_the_stop_law_driven_at_0_1_s_ends_near_the_checked_rest_pose_back_in_on
     assert float(x[3]) == 0.0
     assert abs(float(x[2])) < 0.2 and float(x[1]) < 1.5 * LANE + 1.4 + 10.0 * np.sin(0.2)  # turned back
     np.testing.assert_allclose(poses[-1, :2], x[:2], atol=0.6)
+
+
+def test_the_checked_poses_are_the_continuous_stop_within_half_a_metre():
+    """Against the stop law integrated in float64 NumPy at 1 ms steps, over nodes up to
+    2.5 m off the lane centre, turned up to 0.4 rad, at 1-16 m/s: the 4 midpoint
+    substeps between checked poses are off by at most 0.35 m (p99 0.20 m; 5.1 m with one
+    substep). Part of what the stop check does not see (docs/architecture.md)."""
+    rng = np.random.default_rng(0)
+    n = 200
+    states = np.stack([np.zeros(n), rng.uniform(-2.5, 2.5, n), rng.uniform(-0.4, 0.4, n), rng.uniform(1, 16, n)], -1)
+    poses = np.asarray(jax.jit(jax.vmap(lambda s: stopping.stop_poses(s, 0.0, CFG)[0]))(jnp.asarray(states,
+                                                                                                  jnp.float32)))
+    h, vp = 1e-3, CFG.vehicle
+    errors = []
+    for state, checked in zip(states, poses):
+        x, y, yaw, v = state
+        times = np.asarray(stopping.stop_times(jnp.asarray(v, jnp.float32), CFG), np.float64)
+        t, reached = 0.0, []
+        for target in times:
+            while t < target - 1e-9:
+                step = min(h, target - t)
+                heading = np.arctan2(-y, max(v * CFG.stop_preview, stopping.MIN_PREVIEW))
+                steer = np.clip(CFG.stop_gain * ((heading - yaw + np.pi) % (2 * np.pi) - np.pi), -vp.max_steer,
+                                vp.max_steer)
+                v_mid = max(v - 0.5 * CFG.stop_decel * step, 0.0)
+                rate = v_mid / vp.wheelbase * np.tan(steer)
+                x += v_mid * np.cos(yaw + 0.5 * rate * step) * step
+                y += v_mid * np.sin(yaw + 0.5 * rate * step) * step
+                yaw, v, t = yaw + rate * step, max(v - CFG.stop_decel * step, 0.0), t + step
+            reached.append((x, y))
+        errors.append(np.hypot(*(checked[:-1, :2] - np.array(reached)).T))
+    errors = np.concatenate(errors)
+    assert errors.max() < 0.5 and np.percentile(errors, 99) < 0.25
 
 
 def test_stop_lanes_are_the_lane_of_the_centre_then_the_one_across_the_nearer_line():
