@@ -35,7 +35,8 @@ class VehicleParams:
         check_fields(self, [
             (self.wheelbase > 0.0, "wheelbase", "must be positive"),
             (0.0 < self.max_steer <= math.pi / 4, "max_steer", "must lie in (0, pi/4] (the steering of geometry.fast_tan)"),
-            (self.max_accel > 0.0 and self.max_decel > 0.0, "max_accel", "accelerations must be positive"),
+            (self.max_accel > 0.0, "max_accel", "must be positive"),
+            (self.max_decel > 0.0, "max_decel", "must be positive (a magnitude)"),
             (self.max_speed > 0.0, "max_speed", "must be positive"),
         ])
 

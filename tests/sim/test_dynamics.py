@@ -3,7 +3,9 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
+from jaxav.config import ConfigError
 from jaxav.sim.dynamics import VehicleParams, propagate_covariance, pose_jacobian, step, step_noisy
 
 P = VehicleParams()
@@ -50,3 +52,10 @@ def test_covariance_propagation_matches_monte_carlo():
     states = jnp.concatenate([starts, jnp.full((200_000, 1), s[3])], 1)
     nxt = jax.vmap(lambda k, x: step_noisy(k, x, u, dt, P, Q))(jax.random.split(k1, 200_000), states)
     np.testing.assert_allclose(np.cov(np.asarray(nxt[:, :3]).T), pred, atol=4e-3)
+
+
+def test_vehicle_params_name_a_bad_field():
+    with pytest.raises(ConfigError, match=r"VehicleParams.max_steer=1.0: must lie in \(0, pi/4\]"):
+        VehicleParams(max_steer=1.0)
+    with pytest.raises(ConfigError, match="VehicleParams.wheelbase=0.0"):
+        VehicleParams(wheelbase=0.0)
