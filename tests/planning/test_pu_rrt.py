@@ -26,7 +26,7 @@ from jaxav.planning import (
     validate_problem,
 )
 from jaxav.planning.baseline import BaselinePlanner
-from jaxav.planning.pu_rrt import sample_targets
+from jaxav.planning.pu_rrt import extract_path, sample_targets, select_path
 from tests.planning.conftest import LANE_CHANGE, make_problem
 
 CONFIGS = pathlib.Path(__file__).parents[2] / "configs" / "planner"
@@ -287,14 +287,15 @@ def test_numpy_baseline_grows_the_same_tree():
 
 
 def test_replanning_keeps_a_still_valid_previous_path(lane_change):
-    # Planned and replanned in one program: two compilations of the same plan may round
-    # differently (the suite's XLA flags, tests/conftest.py) and grow different trees.
+    # Without a previous path the replanner returns its fresh plan: the path Alg. 3 picks
+    # in the tree it returns (not a second compilation of the planner, which may round
+    # differently under the suite's XLA flags, tests/conftest.py, and grow another tree).
     empty = Path.empty(CFG.max_path_len)
-    first, fresh = jax.jit(lambda key, problem: (make_planner(CFG)(key, problem),
-                                                 make_replanner(CFG)(key, problem, empty)))(
-        jax.random.key(0), lane_change)
-    assert not bool(fresh.reused_previous)
-    np.testing.assert_array_equal(fresh.path.states, first.path.states)
+    first = jax.jit(make_replanner(CFG))(jax.random.key(0), lane_change, empty)
+    assert not bool(first.reused_previous) and int(first.status) == PlanResult.REACHED
+    leaf, reached, _ = select_path(first.tree, lane_change, CFG)
+    assert bool(reached)
+    np.testing.assert_array_equal(first.path.states, extract_path(first.tree, leaf, jnp.asarray(True), CFG).states)
     # One cycle later (3 waypoints driven, traffic moved on): a replanner with one short
     # iteration cannot reach the goal afresh, so it keeps the rest of the previous path.
     k = 3

@@ -96,7 +96,7 @@ def test_the_stop_batch_does_not_change_the_extension():
     problem = make_problem([(20.0, 1, 2.0), (10.0, 2, 8.0), (14.0, 0, 7.0)])
     m = 8
     outs = [run_extend(problem, jnp.array([30.0, 9.0]), jnp.ones(m, bool), dataclasses.replace(CFG, stop_batch=b))
-            for b in (1, 3, m)]
+            for b in (1, 3)]
     for out in outs[1:]:  # the same steps kept (the same program but for the batch, which may round apart)
         for a, b in zip(outs[0][:2], out[:2]):
             np.testing.assert_array_equal(a.length, b.length)

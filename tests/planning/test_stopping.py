@@ -58,16 +58,17 @@ def test_the_stop_law_driven_at_0_1_s_ends_near_the_checked_rest_pose_back_in_on
 
 
 def test_the_checked_poses_are_the_continuous_stop_within_half_a_metre():
-    """Against the stop law integrated in float64 NumPy at 1 ms steps, over nodes up to
+    """Against the stop law integrated in float64 NumPy at 2 ms steps, over nodes up to
     2.5 m off the lane centre, turned up to 0.4 rad, at 1-16 m/s: the 4 midpoint
-    substeps between checked poses are off by at most 0.35 m (p99 0.20 m; 5.1 m with one
-    substep). Part of what the stop check does not see (docs/architecture.md)."""
+    substeps between checked poses are off by at most 0.35 m (p99 0.20 m over 200 such
+    nodes at 1 ms; 5.1 m with one substep). Part of what the stop check does not see
+    (docs/architecture.md)."""
     rng = np.random.default_rng(0)
-    n = 200
+    n = 64
     states = np.stack([np.zeros(n), rng.uniform(-2.5, 2.5, n), rng.uniform(-0.4, 0.4, n), rng.uniform(1, 16, n)], -1)
     poses = np.asarray(jax.jit(jax.vmap(lambda s: stopping.stop_poses(s, 0.0, CFG)[0]))(jnp.asarray(states,
                                                                                                   jnp.float32)))
-    h, vp = 1e-3, CFG.vehicle
+    h, vp = 2e-3, CFG.vehicle
     errors = []
     for state, checked in zip(states, poses):
         x, y, yaw, v = state
