@@ -11,7 +11,7 @@ at seven poses, towards each of two lanes) and on a CPU a vmapped function costs
 the same per lane whether or not its result is used. So each step checks the stops of
 only the lanes whose step passed everything else, ``stop_batch`` at a time
 (``on_selected``), and the stop towards the second lane only where the first fails
-(about 6% of the tree's nodes on the benchmark scenes): the tree is the same as with
+(about 6% of the tree's nodes on the benchmark scenes, counted once): the tree is the same as with
 both stops of every lane checked (tested), at a third of the cost.
 
 Padding: the ``M`` lanes advance together one step per loop iteration and the loop
