@@ -1,11 +1,12 @@
 """Several processes as one run (``jaxav.multihost``): the main job on the tiny
 configuration's first planner and set, started as two local processes (loopback, one
-CPU device each, one global mesh), writes the episodes and tables of the one-process
-run; started again after a chunk was lost, it computes that chunk only; and the
-environment that names the processes is checked."""
+CPU device each, one global mesh) on the output of a run stopped after its first chunk,
+computes the missing chunk only, to the episodes of the one-process run, and writes its
+tables; and the environment that names the processes is checked."""
 
 import os
 import pathlib
+import shutil
 import socket
 import subprocess
 import sys
@@ -60,27 +61,28 @@ def run_two_processes(config: pathlib.Path, out: pathlib.Path) -> None:
 
 
 @pytest.mark.slow
-def test_two_processes_write_the_tables_of_one_and_a_restart_computes_only_what_is_missing(tmp_path, capsys):
+def test_two_processes_restarted_compute_only_the_missing_chunk_to_the_one_process_episodes_and_tables(tmp_path,
+                                                                                                    capsys):
     one, two, config = tmp_path / "one", tmp_path / "two", tmp_path / "config.py"
     config.write_text(CONFIG)
     assert main(["--config", str(config), "--out", str(one)]) == 0
     capsys.readouterr()
+    chunks = sorted(p.name for p in (one / "chunks").glob("*.npz"))
+    assert len(chunks) == 2
+    # A two-process run stopped after its first chunk: the chunk's name does not depend on the number of processes
+    # (the names below are the one-process run's), so the restart finds it, process 0 hands it to process 1
+    # (broadcast_from_main), and both compute the second over the global mesh.
+    (two / "chunks").mkdir(parents=True)
+    kept = two / "chunks" / chunks[0]
+    shutil.copy2(one / "chunks" / chunks[0], kept)
+    kept_mtime = kept.stat().st_mtime_ns
     run_two_processes(config, two)
+    assert sorted(p.name for p in (two / "chunks").glob("*.npz")) == chunks
+    assert kept.stat().st_mtime_ns == kept_mtime  # not computed again
     assert (two / "table.md").read_text() == (one / "table.md").read_text()
-    chunks = sorted(p.name for p in (two / "chunks").glob("*.npz"))
-    assert chunks == sorted(p.name for p in (one / "chunks").glob("*.npz")) and len(chunks) == 2
-    for name in chunks:  # the episodes of a global mesh are the one-device episodes
-        mesh, single = (rollout.load_episodes(out / "chunks" / name)[0] for out in (two, one))
-        for (path, a), b in zip(jax.tree_util.tree_leaves_with_path(mesh), jax.tree.leaves(single)):
-            np.testing.assert_allclose(a, b, atol=1e-5, rtol=1e-5, err_msg=f"{name}{jax.tree_util.keystr(path)}")
-
-    lost = two / "chunks" / chunks[0]
-    lost.unlink()
-    kept = {name: (two / "chunks" / name).stat().st_mtime_ns for name in chunks[1:]}
-    run_two_processes(config, two)
-    assert lost.is_file()
-    assert {name: (two / "chunks" / name).stat().st_mtime_ns for name in chunks[1:]} == kept
-    assert (two / "table.md").read_text() == (one / "table.md").read_text()
+    computed, single = (rollout.load_episodes(out / "chunks" / chunks[1])[0] for out in (two, one))
+    for (path, a), b in zip(jax.tree_util.tree_leaves_with_path(computed), jax.tree.leaves(single)):
+        np.testing.assert_allclose(a, b, atol=1e-5, rtol=1e-5, err_msg=f"{chunks[1]}{jax.tree_util.keystr(path)}")
 
 
 @pytest.mark.parametrize("environ, message", [
