@@ -5,6 +5,12 @@ clusters) through the untrained model; the timing covers the whole jitted ``pred
 call (stage 1, RoI pooling and encoding, T stage-2 head passes, the uncertainty
 reductions and the final NMS). ``t6_over_t1`` is the cost of the extra passes, which
 re-run only the stage-2 head.
+
+``nth_true`` times the kernel under every ball query and RoI pool (the first valid
+points of each row of a mask, in index order) on the ball query of the first set
+abstraction (its centres, its larger radius, the synthetic frame) against the kernel it
+replaced (``running_count_nth_true``, a running count over the whole row as two
+triangular matmuls, then a binary search per rank); both give the same indices.
 """
 
 from __future__ import annotations
@@ -20,6 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxav.config import load_config
+from jaxav.perception import pointnet2
 from jaxav.perception.model import DetectorConfig, init_model, predict
 
 CONFIGS = pathlib.Path(__file__).resolve().parents[2] / "configs" / "detector"
@@ -44,6 +51,44 @@ def synthetic_frame(cfg: DetectorConfig, seed: int) -> tuple[jax.Array, jax.Arra
     xyz = np.concatenate([cars, ground])
     points = np.concatenate([xyz, rng.uniform(0, 1, (n, 1))], -1).astype(np.float32)
     return jnp.asarray(points[rng.permutation(n)][None]), jnp.ones((1, n), bool)
+
+
+def running_count_nth_true(mask: jax.Array, ranks: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """The baseline of ``pointnet2.nth_true`` (its implementation before): the inclusive
+    running count ``[S, N]`` as triangular matmuls over blocks of 64, then
+    ``searchsorted`` per rank."""
+    s, n = mask.shape
+    blocks = jnp.pad(mask.astype(jnp.float32), ((0, 0), (0, -n % 64))).reshape(s, -1, 64)
+    exact = jax.lax.Precision.HIGHEST
+    inner = jnp.matmul(blocks, jnp.triu(jnp.ones((64, 64), jnp.float32)), precision=exact)
+    nb = blocks.shape[1]
+    before = jnp.matmul(inner[..., -1], jnp.triu(jnp.ones((nb, nb), jnp.float32), 1), precision=exact)
+    running = (inner + before[..., None]).reshape(s, -1)[:, :n].astype(jnp.int32)
+    index = jax.vmap(lambda r, q: jnp.searchsorted(r, q + 1, side="left"))(running, ranks)
+    return index.astype(jnp.int32), running[:, -1]
+
+
+def bench_nth_true(cfg: DetectorConfig, points: jax.Array, repeats: int) -> dict[str, Any]:
+    """``pointnet2.nth_true`` against ``running_count_nth_true`` on the first set
+    abstraction's ball query (module docstring), timed in alternation."""
+    xyz = points[0, :, :3]
+    centres = xyz[jax.jit(pointnet2.farthest_point_sample, static_argnums=1)(xyz, cfg.backbone.num_points[0])[0]]
+    radius, k = cfg.backbone.radii[0][-1], cfg.backbone.num_neighbors[0][-1]
+    mask = pointnet2.squared_distances(centres, xyz) < radius**2
+    ranks = jnp.broadcast_to(jnp.arange(k), (mask.shape[0], k))
+    kernels = {"packed_words": jax.jit(pointnet2.nth_true), "running_count": jax.jit(running_count_nth_true)}
+    results = {name: jax.block_until_ready(f(mask, ranks)) for name, f in kernels.items()}
+    same = all(bool(jnp.array_equal(a, b)) for a, b in zip(*results.values()))
+    times: dict[str, list[float]] = {name: [] for name in kernels}
+    for _ in range(repeats):
+        for name, f in kernels.items():
+            start = time.perf_counter()
+            jax.block_until_ready(f(mask, ranks))
+            times[name].append(1e3 * (time.perf_counter() - start))
+    out: dict[str, Any] = {"mask": list(mask.shape), "neighbors": k, "same_indices": same}
+    out.update({f"{name}_median_ms": statistics.median(t) for name, t in times.items()})
+    out["speedup"] = out["running_count_median_ms"] / out["packed_words_median_ms"]
+    return out
 
 
 def bench_config(name: str, samples: list[int], repeats: int, seed: int) -> dict[str, Any]:
@@ -73,6 +118,7 @@ def bench_config(name: str, samples: list[int], repeats: int, seed: int) -> dict
         lo, hi = out[f"T={min(samples)}"], out[f"T={max(samples)}"]
         out[f"t{max(samples)}_over_t{min(samples)}"] = hi["median_ms"] / lo["median_ms"]
         out[f"t{max(samples)}_over_t{min(samples)}_min"] = hi["min_ms"] / lo["min_ms"]
+    out["nth_true"] = bench_nth_true(cfg, points, repeats)
     return out
 
 

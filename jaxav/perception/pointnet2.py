@@ -25,31 +25,37 @@ def squared_distances(a: jax.Array, b: jax.Array) -> jax.Array:
     return sum((a[:, i, None] - b[None, :, i]) ** 2 for i in range(a.shape[-1]))
 
 
-_PREFIX_BLOCK = 64
-
-
-def prefix_count(mask: jax.Array) -> jax.Array:
-    """Inclusive running count ``[S, N]`` int32 of ``mask [S, N]`` along its last axis,
-    as two small triangular matmuls over blocks of 64 (exact for 0/1 entries; much
-    faster than ``cumsum`` on CPU)."""
-    s, n = mask.shape
-    pad = -n % _PREFIX_BLOCK
-    blocks = jnp.pad(mask.astype(jnp.float32), ((0, 0), (0, pad))).reshape(s, -1, _PREFIX_BLOCK)
-    tri = jnp.triu(jnp.ones((_PREFIX_BLOCK, _PREFIX_BLOCK), jnp.float32))
-    exact = jax.lax.Precision.HIGHEST
-    inner = jnp.matmul(blocks, tri, precision=exact)  # [S, nb, 64] counts within each block
-    nb = blocks.shape[1]
-    before = jnp.matmul(inner[..., -1], jnp.triu(jnp.ones((nb, nb), jnp.float32), 1), precision=exact)  # [S, nb]
-    return (inner + before[..., None]).reshape(s, -1)[:, :n].astype(jnp.int32)
+_WORD = 32  # mask bits per packed word
 
 
 def nth_true(mask: jax.Array, ranks: jax.Array) -> tuple[jax.Array, jax.Array]:
     """For each row of ``mask [S, N]``, the index of its ``ranks [S, k]``-th true entry
     (0-based, in index order) and the number of true entries ``[S]``; indices of ranks
-    beyond that number are ``N``."""
-    running = prefix_count(mask)
-    index = jax.vmap(lambda r, q: jnp.searchsorted(r, q + 1, side="left"))(running, ranks)
-    return index.astype(jnp.int32), running[:, -1]
+    beyond that number are ``N``.
+
+    Exact integer work without an ``[S, N]`` running count: the mask packed into 32-bit
+    words (``population_count`` gives each word's count, a running sum over the words
+    their ends), a binary search over the word ends for the word that holds each rank,
+    then a five-step binary search on that word's bits for the bit itself (on the CPU
+    several times faster than the running count over the whole row, searched per rank,
+    that it replaced: ``docs/architecture.md``, "The detector")."""
+    s, n = mask.shape
+    bits = jnp.pad(mask, ((0, 0), (0, -n % _WORD))).reshape(s, -1, _WORD).astype(jnp.uint32)
+    words = jnp.sum(bits << jnp.arange(_WORD, dtype=jnp.uint32), -1, dtype=jnp.uint32)  # [S, W] bit j: entry j
+    counts = jax.lax.population_count(words).astype(jnp.int32)  # [S, W]
+    ends = jnp.cumsum(counts, -1)  # [S, W] true entries up to each word's end
+    word = jax.vmap(lambda e, q: jnp.searchsorted(e, q + 1, side="left", method="scan"))(ends, ranks)  # [S, k]
+    held = jnp.minimum(word, words.shape[1] - 1)  # word == W: the rank is beyond the last true entry
+    rows = jnp.arange(s)[:, None]
+    bits_of = words[rows, held]  # [S, k]
+    in_word = ranks - (ends[rows, held] - counts[rows, held])  # the rank among the word's true entries
+    position = jnp.zeros_like(ranks)  # the largest p with at most in_word true bits below bit p
+    for step in (16, 8, 4, 2, 1):
+        trial = position + step
+        below = jax.lax.population_count(bits_of & ((jnp.uint32(1) << trial.astype(jnp.uint32)) - 1))
+        position = jnp.where(below.astype(jnp.int32) <= in_word, trial, position)
+    index = jnp.where(word < words.shape[1], held * _WORD + position, n)
+    return index.astype(jnp.int32), ends[:, -1]
 
 
 def farthest_point_sample(

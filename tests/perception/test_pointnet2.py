@@ -146,11 +146,13 @@ def test_set_abstraction_without_input_features_and_with_few_valid_points():
     assert int(c_valid.sum()) == 10 and bool(jnp.all(c_feats[0, 10:] == 0))
 
 
-def test_prefix_count_and_nth_true_against_numpy():
+def test_nth_true_against_numpy():
     rng = np.random.default_rng(13)
-    mask = rng.uniform(size=(7, 150)) < 0.2  # 150: not a multiple of the block size
+    mask = rng.uniform(size=(7, 150)) < 0.2  # 150: not a multiple of the word size
     mask[3] = False
-    np.testing.assert_array_equal(P.prefix_count(jnp.asarray(mask)), np.cumsum(mask, 1))
+    mask[4] = True  # every bit of every word, the last word partly padding
+    mask[5, 32:64] = True  # one full word between empty ones
+    mask[5, :32] = mask[5, 64:] = False
     ranks = np.tile(np.arange(40), (7, 1))
     index, total = P.nth_true(jnp.asarray(mask), jnp.asarray(ranks))
     np.testing.assert_array_equal(total, mask.sum(1))
