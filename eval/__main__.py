@@ -22,6 +22,8 @@
   deviations (what calibrates ``PlannerConfig.initial_cov`` and ``pose_noise``).
 - ``python -m eval traffic``: each scenario set's density, speeds, distance from IDM
   equilibrium and unavoidable starts, with the earlier generator beside it.
+- ``python -m eval coverage``: which vehicles the first frame's beliefs hold, by where
+  they are around the ego (``jaxav.closed_loop.coverage``), over the config's sets.
 """
 
 from __future__ import annotations
@@ -269,6 +271,46 @@ def traffic(argv: list[str]) -> int:
     return 0
 
 
+def coverage(argv: list[str]) -> int:
+    from jaxav.closed_loop import coverage as coverage_lib
+    from jaxav.closed_loop import sweep
+    from jaxav.closed_loop.figures import save_coverage
+    from jaxav.closed_loop.perceive import make_perceive
+
+    parser = argparse.ArgumentParser(prog="python -m eval coverage",
+                                     description="Which vehicles the first frame's beliefs hold, by where they are "
+                                                 "around the ego.")
+    parser.add_argument("--config", default=DEFAULT_CONFIG, help="evaluation configuration file (EvalConfig)")
+    parser.add_argument("--set", action="append", default=[], metavar="NAME=VALUE", help="override a config field")
+    parser.add_argument("--model", default=DEFAULT_MODEL, help="model directory: the detector and its surrogate")
+    parser.add_argument("--scenes", type=int, default=None, help="first scenes of each set (default: its episodes)")
+    parser.add_argument("--out", default="out/coverage", help="folder for coverage.md, coverage.json, coverage.png")
+    args = parser.parse_args(argv)
+    try:
+        cfg = apply_overrides(load_config(args.config), args.set)
+        if args.scenes is not None:
+            if args.scenes <= 0:
+                raise ConfigError(f"--scenes {args.scenes}: must be positive")
+            cfg = dataclasses.replace(cfg, episodes=args.scenes, chunk=args.scenes)
+        model, surrogate = sweep.load_perception_inputs(cfg, args.model)
+    except (ConfigError, checkpoint.CheckpointError, SurrogateError) as e:
+        parser.error(str(e))
+    perceive = make_perceive(cfg.loop.perception, model=model, surrogate=surrogate)
+    found = [coverage_lib.perceived_at_start(perceive, *sweep.sample_set(cfg, i)) for i in range(len(cfg.sets))]
+    found = {k: np.concatenate([f[k] for f in found]) for k in found[0]}
+    rows = coverage_lib.coverage_table(found)
+    table = coverage_lib.format_coverage(rows)
+    out = files.output_dir(args.out, "--out")
+    files.atomic_write(out / "coverage.md", (table + "\n").encode())
+    record = {"config": args.config, "perception": cfg.loop.perception.mode, "scenes_per_set": cfg.episodes,
+              "sets": [s.name for s in cfg.sets], "lat_band_m": coverage_lib.LAT_BAND, "rows": rows}
+    files.atomic_write(out / "coverage.json", (json.dumps(record, indent=2) + "\n").encode())
+    save_coverage(out / "coverage.png", found, coverage_lib.LAT_BAND,
+                  title=f"first-frame {cfg.loop.perception.mode} perception, {cfg.episodes} scenes x {len(cfg.sets)} sets")
+    print(table)
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     """Runs the subcommand of ``argv``; an output that cannot be written (a file where
     a folder belongs, a full disk) is a one-line error, exit status 1."""
@@ -298,6 +340,8 @@ def _subcommand(argv: list[str]) -> int:
         return replay(argv[1:])
     if argv[:1] == ["tracking"]:
         return tracking(argv[1:])
+    if argv[:1] == ["coverage"]:
+        return coverage(argv[1:])
     return closed_loop(argv)
 
 

@@ -2,6 +2,7 @@
 (Alg. 2) in parallel, and the paper's Table I metrics with the Monte Carlo collision
 rate. Figures: ``jaxav.closed_loop.figures`` (imports matplotlib)."""
 
+from jaxav.closed_loop.coverage import coverage_table, perceived_at_start
 from jaxav.closed_loop.outcomes import format_table, summarize, wilson_interval
 from jaxav.closed_loop.perceive import PerceptionConfig, belief_from_detections, make_perceive, select_points
 from jaxav.closed_loop.rollout import ClosedLoopConfig, Episodes, Rollout, make_episode, make_rollout, track
@@ -9,6 +10,6 @@ from jaxav.closed_loop.sweep import EvalConfig, ScenarioSet, run_sweep
 
 __all__ = [
     "ClosedLoopConfig", "Episodes", "EvalConfig", "PerceptionConfig", "Rollout", "ScenarioSet",
-    "belief_from_detections", "format_table", "make_episode", "make_perceive", "make_rollout", "run_sweep",
-    "select_points", "summarize", "track", "wilson_interval",
+    "belief_from_detections", "coverage_table", "format_table", "make_episode", "make_perceive", "make_rollout",
+    "perceived_at_start", "run_sweep", "select_points", "summarize", "track", "wilson_interval",
 ]

@@ -1,7 +1,7 @@
 """Figures of the closed-loop evaluation (matplotlib; import only to draw): executed
 trajectories of the planners over the scene with the beliefs' uncertainty ellipses
-(the paper's Fig. 7), the judged risk along them, and the collision rate against
-``p_safe``."""
+(the paper's Fig. 7), the judged risk along them, the collision rate against
+``p_safe``, and the first frame's perception coverage around the ego."""
 
 from __future__ import annotations
 
@@ -83,4 +83,27 @@ def save_collision_vs_p_safe(path: str | pathlib.Path, results: dict[str, dict],
     ax.set_xlabel("1 - p_safe")
     ax.set_ylabel("collision rate per episode")
     ax.legend(fontsize=8)
+    return save_figure(fig, path)
+
+
+def save_coverage(path: str | pathlib.Path, found: dict[str, np.ndarray], lat_band: float, title: str = "",
+                  lon_limit: float = 20.0) -> pathlib.Path:
+    """The share of the vehicles within ``lat_band`` of the ego laterally that the
+    first frame's beliefs hold, against the vehicle's longitudinal position (1 m bins;
+    ``jaxav.closed_loop.coverage.perceived_at_start``), with the number of vehicles."""
+    edges = np.arange(-lon_limit, lon_limit + 1.0, 1.0)
+    near = np.abs(found["lat"]) < lat_band
+    which = np.digitize(found["lon"][near], edges) - 1
+    inside = (which >= 0) & (which < len(edges) - 1)
+    count = np.bincount(which[inside], minlength=len(edges) - 1)
+    held = np.bincount(which[inside], weights=found["perceived"][near][inside].astype(float), minlength=len(edges) - 1)
+    centres = 0.5 * (edges[:-1] + edges[1:])
+    fig, ax = plt.subplots(figsize=(8, 3.5))
+    ax.bar(centres, count / max(count.max(), 1), width=0.9, color="0.85", label="vehicles (share of the fullest bin)")
+    ax.plot(centres, np.where(count > 0, held / np.maximum(count, 1), np.nan), "o-", color="tab:blue",
+            label="held by the first frame's beliefs")
+    ax.axvspan(-2.5, 2.5, color="tab:red", alpha=0.08, label="alongside the ego")
+    ax.set(xlabel="vehicle centre ahead of the ego's centre [m]", ylabel="share", ylim=(0, 1.05),
+           title=title or f"first-frame perception, vehicles within {lat_band:g} m laterally")
+    ax.legend(loc="lower left", fontsize=8)
     return save_figure(fig, path)
