@@ -1,7 +1,8 @@
 """``python -m eval detector``: the detection evaluation of a shipped model (issue 4).
 
 On the first ``--frames`` frames of the val split of the model's own training data
-(disjoint from its training frames) it writes to ``--out``:
+(disjoint from its training frames; ``--field-of-view`` crops them to another view) it
+writes to ``--out``:
 
 - ``metrics.json`` / ``metrics.md``: every metric of ``jaxav.perception.metrics``
   (KITTI AP|R40, NLL, coverage, ECE, Spearman, false-positive AUROCs), the Markdown
@@ -67,13 +68,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--kitti-fov", type=float, default=dataset.KITTI_CAMERA_FOV,
                         help="degrees of the camera view the KITTI frames are cropped to (0: no crop): KITTI labels "
                              "cars only there")
+    parser.add_argument("--field-of-view", type=float, default=None,
+                        help="degrees the simulated val frames are cropped to instead of the model's own data "
+                             "config (e.g. 81.4: a front-half model scored under the KITTI camera-view protocol)")
     parser.add_argument("--seed", type=int, default=0, help="dropout keys, point sampling, surrogate samples")
     parser.add_argument("--no-surrogate", action="store_true", help="do not fit, save and score the surrogate")
     args = parser.parse_args(argv)
     if args.frames <= 0 or (args.samples is not None and args.samples <= 0):
         parser.error(f"--frames {args.frames} and --samples {args.samples} must be positive")
-    if not 0.0 <= args.kitti_fov <= 360.0:
-        parser.error(f"--kitti-fov {args.kitti_fov}: expected 0 to 360 degrees")
+    for name, degrees in (("--kitti-fov", args.kitti_fov), ("--field-of-view", args.field_of_view)):
+        if degrees is not None and not 0.0 <= degrees <= 360.0:
+            parser.error(f"{name} {degrees}: expected 0 to 360 degrees")
 
     model_dir = pathlib.Path(args.model)
     try:
@@ -87,6 +92,8 @@ def main(argv: list[str] | None = None) -> int:
     except checkpoint.CheckpointError as e:
         parser.error(str(e))
     data_cfg, batch_size = train_cfg.data, train_cfg.eval_batch_size
+    if args.field_of_view is not None:
+        data_cfg = dataclasses.replace(data_cfg, field_of_view=args.field_of_view)
     out = files.output_dir(args.out, "--out")
     key = jax.random.key(args.seed)
 

@@ -60,3 +60,10 @@ def test_detector_evaluation_rejects_a_bad_model_path_with_a_usage_error(tmp_pat
         main(["detector", "--model", str(missing)])
     assert exit_info.value.code == 2
     assert f"{missing}: no such model directory" in capsys.readouterr().err
+
+
+def test_detector_evaluation_rejects_a_view_beyond_360_degrees(tmp_path, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        main(["detector", "--model", str(tmp_path), "--field-of-view", "400"])
+    assert exit_info.value.code == 2
+    assert "--field-of-view 400.0: expected 0 to 360 degrees" in capsys.readouterr().err
