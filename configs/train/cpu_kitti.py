@@ -1,5 +1,5 @@
 """The ``cpu`` detector under the KITTI input protocol, on the sensor matched to real
-KITTI scans (issue 12, items 2-3; not trained yet): ``LidarConfig.hdl64_kitti()``
+KITTI scans (issue 12, items 2-3; the model trained on it: ``checkpoints/cpu_kitti``): ``LidarConfig.hdl64_kitti()``
 (intensities and noise from ``python -m eval sensor``), points and boxes cropped to the
 camera's field of view (``KITTI_CAMERA_FOV``: KITTI labels cars only there, and
 PointRCNN samples its points there), ground-truth sampling up to 15 cars a frame; the data size of
