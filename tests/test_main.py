@@ -1,12 +1,14 @@
 """The README's main job, ``python -m eval``: the closed loop on a tiny configuration
-(tables, CSV, JSON, figures, resuming from saved chunks), chunk naming, its
-configuration errors, ``python -m eval compare`` and ``python -m eval scene``."""
+(tables, CSV, JSON, figures, resuming from saved chunks), the same as two processes
+(``jaxav.multihost``, started by ``tests/test_multihost.py``'s helper), chunk naming,
+its configuration errors, ``python -m eval compare`` and ``python -m eval scene``."""
 
 import csv
 import dataclasses
 import functools
 import json
 import os
+import shutil
 
 import jax
 import numpy as np
@@ -17,6 +19,7 @@ from jaxav import files
 from jaxav.closed_loop import rollout, sweep
 from jaxav.closed_loop.perceive import make_perceive
 from jaxav.config import load_config
+from tests.test_multihost import CONFIG, run_two_processes
 
 PNG = b"\x89PNG\r\n\x1a\n"
 MAKE_ROLLOUT = rollout.make_rollout  # the library's (shared_rollouts patches the name)
@@ -117,6 +120,31 @@ def test_closed_loop_main_job_writes_the_tables_and_figures_and_resumes(tmp_path
         assert set(again.files) == set(before), path
         for k in set(before) - {"extra.wall_s"}:
             np.testing.assert_array_equal(again[k], before[k], err_msg=f"{path.name} {k}")
+
+
+@pytest.mark.slow
+def test_two_processes_restarted_compute_only_the_missing_chunk_to_the_one_process_episodes_and_tables(
+        tmp_path, capsys, shared_rollouts):
+    one, two, config = tmp_path / "one", tmp_path / "two", tmp_path / "config.py"
+    config.write_text(CONFIG)
+    assert main(["--config", str(config), "--out", str(one)]) == 0
+    capsys.readouterr()
+    chunks = sorted(p.name for p in (one / "chunks").glob("*.npz"))
+    assert len(chunks) == 2
+    # A two-process run stopped after its first chunk: the chunk's name does not depend on the number of processes
+    # (the names below are the one-process run's), so the restart finds it, process 0 hands it to process 1
+    # (broadcast_from_main), and both compute the second over the global mesh.
+    (two / "chunks").mkdir(parents=True)
+    kept = two / "chunks" / chunks[0]
+    shutil.copy2(one / "chunks" / chunks[0], kept)
+    kept_mtime = kept.stat().st_mtime_ns
+    run_two_processes(config, two)
+    assert sorted(p.name for p in (two / "chunks").glob("*.npz")) == chunks
+    assert kept.stat().st_mtime_ns == kept_mtime  # not computed again
+    assert (two / "table.md").read_text() == (one / "table.md").read_text()
+    computed, single = (rollout.load_episodes(out / "chunks" / chunks[1])[0] for out in (two, one))
+    for (path, a), b in zip(jax.tree_util.tree_leaves_with_path(computed), jax.tree.leaves(single)):
+        np.testing.assert_allclose(a, b, atol=1e-5, rtol=1e-5, err_msg=f"{chunks[1]}{jax.tree_util.keystr(path)}")
 
 
 def test_chunk_files_are_named_by_the_computation_and_its_inputs():

@@ -1,23 +1,19 @@
-"""Several processes as one run (``jaxav.multihost``): the main job on the tiny
-configuration's first planner and set, started as two local processes (loopback, one
-CPU device each, one global mesh) on the output of a run stopped after its first chunk,
-computes the missing chunk only, to the episodes of the one-process run, and writes its
-tables; and the environment that names the processes is checked."""
+"""Several processes as one run (``jaxav.multihost``): the environment that names the
+processes is checked; ``CONFIG`` and ``run_two_processes`` start the main job as two
+local processes (loopback, one CPU device each, one global mesh), for the test in
+``tests/test_main.py`` that runs them on the output of a one-process run stopped after
+its first chunk (there, after the main job's test, its one-process run reuses that
+test's compiled rollout)."""
 
 import os
 import pathlib
-import shutil
 import socket
 import subprocess
 import sys
 
-import jax
-import numpy as np
 import pytest
 
-from eval.__main__ import main
 from jaxav import multihost
-from jaxav.closed_loop import rollout
 from jaxav.config import ConfigError
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -58,31 +54,6 @@ def run_two_processes(config: pathlib.Path, out: pathlib.Path) -> None:
     for i, (p, (_, err)) in enumerate(zip(procs, done)):
         assert p.returncode == 0, f"process {i}: {err[-3000:]}"
     assert "| set | planner |" in done[0][0] and "| set |" not in done[1][0]  # process 0 reports, 1 does not
-
-
-@pytest.mark.slow
-def test_two_processes_restarted_compute_only_the_missing_chunk_to_the_one_process_episodes_and_tables(tmp_path,
-                                                                                                    capsys):
-    one, two, config = tmp_path / "one", tmp_path / "two", tmp_path / "config.py"
-    config.write_text(CONFIG)
-    assert main(["--config", str(config), "--out", str(one)]) == 0
-    capsys.readouterr()
-    chunks = sorted(p.name for p in (one / "chunks").glob("*.npz"))
-    assert len(chunks) == 2
-    # A two-process run stopped after its first chunk: the chunk's name does not depend on the number of processes
-    # (the names below are the one-process run's), so the restart finds it, process 0 hands it to process 1
-    # (broadcast_from_main), and both compute the second over the global mesh.
-    (two / "chunks").mkdir(parents=True)
-    kept = two / "chunks" / chunks[0]
-    shutil.copy2(one / "chunks" / chunks[0], kept)
-    kept_mtime = kept.stat().st_mtime_ns
-    run_two_processes(config, two)
-    assert sorted(p.name for p in (two / "chunks").glob("*.npz")) == chunks
-    assert kept.stat().st_mtime_ns == kept_mtime  # not computed again
-    assert (two / "table.md").read_text() == (one / "table.md").read_text()
-    computed, single = (rollout.load_episodes(out / "chunks" / chunks[1])[0] for out in (two, one))
-    for (path, a), b in zip(jax.tree_util.tree_leaves_with_path(computed), jax.tree.leaves(single)):
-        np.testing.assert_allclose(a, b, atol=1e-5, rtol=1e-5, err_msg=f"{chunks[1]}{jax.tree_util.keystr(path)}")
 
 
 @pytest.mark.parametrize("environ, message", [
