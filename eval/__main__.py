@@ -305,8 +305,8 @@ def coverage(argv: list[str]) -> int:
     record = {"config": args.config, "perception": cfg.loop.perception.mode, "scenes_per_set": cfg.episodes,
               "sets": [s.name for s in cfg.sets], "lat_band_m": coverage_lib.LAT_BAND, "rows": rows}
     files.atomic_write(out / "coverage.json", (json.dumps(record, indent=2) + "\n").encode())
-    save_coverage(out / "coverage.png", found, coverage_lib.LAT_BAND,
-                  title=f"first-frame {cfg.loop.perception.mode} perception, {cfg.episodes} scenes x {len(cfg.sets)} sets")
+    title = f"first-frame {cfg.loop.perception.mode} perception, {cfg.episodes} scenes x {len(cfg.sets)} sets"
+    save_coverage(out / "coverage.png", found, coverage_lib.LAT_BAND, title=title)
     print(table)
     return 0
 
