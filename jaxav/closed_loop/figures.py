@@ -15,6 +15,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from jaxav.closed_loop.coverage import coverage_table  # noqa: E402
 from jaxav.closed_loop.rollout import Episodes  # noqa: E402
 from jaxav.planning import risk as risk_lib  # noqa: E402
 from jaxav.planning.config import PlannerConfig  # noqa: E402
@@ -89,19 +90,17 @@ def save_collision_vs_p_safe(path: str | pathlib.Path, results: dict[str, dict],
 def save_coverage(path: str | pathlib.Path, found: dict[str, np.ndarray], lat_band: float, title: str = "",
                   lon_limit: float = 20.0) -> pathlib.Path:
     """The share of the vehicles within ``lat_band`` of the ego laterally that the
-    first frame's beliefs hold, against the vehicle's longitudinal position (1 m bins;
-    ``jaxav.closed_loop.coverage.perceived_at_start``), with the number of vehicles."""
+    first frame's beliefs hold, against the vehicle's longitudinal position (1 m bins of
+    ``coverage.coverage_table`` over ``coverage.perceived_at_start``), with the number of
+    vehicles."""
     edges = np.arange(-lon_limit, lon_limit + 1.0, 1.0)
-    near = np.abs(found["lat"]) < lat_band
-    which = np.digitize(found["lon"][near], edges) - 1
-    inside = (which >= 0) & (which < len(edges) - 1)
-    count = np.bincount(which[inside], minlength=len(edges) - 1)
-    held = np.bincount(which[inside], weights=found["perceived"][near][inside].astype(float), minlength=len(edges) - 1)
+    rows = coverage_table(found, tuple(edges), lat_band)
+    count = np.array([r["vehicles"] for r in rows])
+    share = np.array([np.nan if r["perceived"] is None else r["perceived"] for r in rows])
     centres = 0.5 * (edges[:-1] + edges[1:])
     fig, ax = plt.subplots(figsize=(8, 3.5))
     ax.bar(centres, count / max(count.max(), 1), width=0.9, color="0.85", label="vehicles (share of the fullest bin)")
-    ax.plot(centres, np.where(count > 0, held / np.maximum(count, 1), np.nan), "o-", color="tab:blue",
-            label="held by the first frame's beliefs")
+    ax.plot(centres, share, "o-", color="tab:blue", label="held by the first frame's beliefs")
     ax.axvspan(-2.5, 2.5, color="tab:red", alpha=0.08, label="alongside the ego")
     ax.set(xlabel="vehicle centre ahead of the ego's centre [m]", ylabel="share", ylim=(0, 1.05),
            title=title or f"first-frame perception, vehicles within {lat_band:g} m laterally")
