@@ -25,7 +25,8 @@ FRAMES = 4
 def test_the_shipped_detectors_refined_boxes_beat_their_proposals(name):
     model_dir = CHECKPOINTS / name
     model = checkpoint.load_model(model_dir)
-    train_cfg = checkpoint.config_from_dict(TrainConfig, checkpoint.load_model_record(model_dir)["info"]["train_config"])
+    record = checkpoint.load_model_record(model_dir)
+    train_cfg = checkpoint.config_from_dict(TrainConfig, record["info"]["train_config"])
     source = scoring.FirstFrames(dataset.make_source(train_cfg.data, "val"), FRAMES)
     matches = scoring.match_source(model, source, train_cfg.data, 4, 0, jax.random.key(0))
     out = metrics.refinement_metrics(matches)
