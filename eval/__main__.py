@@ -296,8 +296,8 @@ def coverage(argv: list[str]) -> int:
     except (ConfigError, checkpoint.CheckpointError, SurrogateError) as e:
         parser.error(str(e))
     perceive = make_perceive(cfg.loop.perception, model=model, surrogate=surrogate)
-    found = [coverage_lib.perceived_at_start(perceive, *sweep.sample_set(cfg, i)) for i in range(len(cfg.sets))]
-    found = {k: np.concatenate([f[k] for f in found]) for k in found[0]}
+    per_set = [coverage_lib.perceived_at_start(perceive, *sweep.sample_set(cfg, i)) for i in range(len(cfg.sets))]
+    found = {k: np.concatenate([f[k] for f in per_set]) for k in per_set[0]}
     rows = coverage_lib.coverage_table(found)
     table = coverage_lib.format_coverage(rows)
     out = files.output_dir(args.out, "--out")
