@@ -53,7 +53,7 @@ class BaselinePlanner:
         keep = np.asarray(obs.valid) & ~mis & (np.asarray(obs.existence) >= cfg.min_existence)
         self.keep = np.flatnonzero(keep)
 
-    # One pose (risk.pose_checks, Road.contains).
+    # One pose (risk.pose_checks).
     def _checks(self, pose, cov, time) -> tuple[float, bool]:
         ea, eb = self.ego_half
         c, s = math.cos(pose[2]), math.sin(pose[2])
@@ -75,12 +75,39 @@ class BaselinePlanner:
             risk += 0.5 * (1.0 - math.erf(z))
         return risk, collision
 
-    def _in_road(self, pose) -> bool:
-        ea, eb = self.ego_half
-        c, s = abs(math.cos(pose[2])), abs(math.sin(pose[2]))
-        rx, ry = ea * c + eb * s, ea * s + eb * c
-        return (pose[1] - ry >= 0 and pose[1] + ry <= self.road_width and pose[0] - rx >= self.x_min
-                and pose[0] + rx <= self.x_max)
+    # The step from ``prev`` to ``pose`` in the drivable area (DrivableArea.check of swept_box).
+    def _area(self, prev, pose, cov) -> tuple[float, bool]:
+        a, b = self.ego_half
+        chord, turn = pose[:2] - prev[:2], abs(_wrap(pose[2] - prev[2]))
+        c, s = math.cos(pose[2]), math.sin(pose[2])
+        q, d = 0.25 * turn, math.hypot(*chord)
+        grow = turn * math.hypot(a, b) + 0.5 * d * (q + 0.5 * q**3)
+        a = a + 0.5 * abs(chord[0] * c + chord[1] * s) + grow
+        b = b + 0.5 * abs(-chord[0] * s + chord[1] * c) + grow
+        x, y = 0.5 * (prev[:2] + pose[:2])
+        rx, ry = a * abs(c) + b * abs(s), a * abs(s) + b * abs(c)
+        x0, y0, x1, y1 = self.bounds
+        risk, inside = 0.0, True
+        for m, var in ((x - rx - x0, cov[0, 0]), (y - ry - y0, cov[1, 1]), (x1 - x - rx, cov[0, 0]),
+                       (y1 - y - ry, cov[1, 1])):
+            risk += 0.5 * (1.0 - math.erf(m / math.sqrt(2 * max(var, 1e-12))))
+            inside &= m >= 0.0
+        u, v = np.array([c, s]), np.array([-s, c])
+        for verts in self.keep_out:
+            best, separated = -math.inf, False
+            for i in range(len(verts)):
+                edge = verts[(i + 1) % len(verts)] - verts[i]
+                n = np.array([edge[1], -edge[0]]) / math.hypot(*edge)
+                m = n @ np.array([x, y]) - a * abs(n @ u) - b * abs(n @ v) - n @ verts[i]
+                best, separated = max(best, m / math.sqrt(2 * max(n @ cov[:2, :2] @ n, 1e-12))), separated or m >= 0
+            for axis, half in ((u, a), (v, b)):
+                proj = (verts - np.array([x, y])) @ axis
+                m = max(proj.min() - half, -half - proj.max())
+                best = max(best, m / math.sqrt(2 * max(axis @ cov[:2, :2] @ axis, 1e-12)))
+                separated = separated or m >= 0
+            risk += 0.5 * (1.0 - math.erf(best))
+            inside &= separated
+        return risk, inside
 
     # One closed-loop step (steer.control, steer.step_with_covariance).
     def _step(self, state, cov, target, prev):
@@ -116,7 +143,9 @@ class BaselinePlanner:
             nxt, cov, err = self._step(state, cov, target, prev)
             t = time + (s + 1) * cfg.dt
             r, collision = self._checks(nxt, cov, t)
-            ok = self._in_road(nxt) and not collision and depth + s + 1 < cfg.max_path_len
+            r_area, inside = self._area(state, nxt, cov)
+            r += r_area
+            ok = inside and not collision and depth + s + 1 < cfg.max_path_len
             if not ok or (cfg.chance_constraint and r >= self.risk_bound):
                 break
             at_goal = (nxt[0] - self.goal[0]) ** 2 + (nxt[1] - self.goal[1]) ** 2 <= self.goal_radius**2
@@ -159,9 +188,10 @@ class BaselinePlanner:
         self.ego_half = np.asarray(problem.ego_half_extent, float)
         self.goal, self.goal_radius = np.asarray(problem.goal, float), float(problem.goal_radius)
         self.risk_bound = float(problem.risk_bound)
-        road = problem.road
-        self.road_width = float(road.lane_width * road.num_lanes)
-        self.x_min, self.x_max = float(road.x_min), float(road.x_max)
+        area = problem.area
+        self.bounds = np.asarray(area.bounds, float)
+        self.keep_out = [np.asarray(area.vertices[k], float)[np.asarray(area.edge_valid[k])]
+                         for k in np.flatnonzero(np.asarray(area.valid))]
         self.state, self.cov_n = np.zeros((n_max, 4)), np.zeros((n_max, 3, 3))
         self.time, self.risk, self.risk_sum = np.zeros(n_max), np.zeros(n_max), np.zeros(n_max)
         self.parent, self.depth, self.at_goal = np.full(n_max, -1), np.zeros(n_max, int), np.zeros(n_max, bool)
@@ -169,10 +199,12 @@ class BaselinePlanner:
         root = np.asarray(problem.ego_state, float)
         self.state[0], self.cov_n[0] = root, np.asarray(problem.ego_cov, float)
         r0, collision = self._checks(root, self.cov_n[0], 0.0)
+        r_area, inside = self._area(root, root, self.cov_n[0])
+        r0 += r_area
         self.risk[0] = self.risk_sum[0] = r0
         self.at_goal[0] = np.sum((root[:2] - self.goal) ** 2) <= self.goal_radius**2
         self.n = 1
-        start_ok = self._in_road(root) and not collision and (r0 < self.risk_bound or not cfg.chance_constraint)
+        start_ok = inside and not collision and (r0 < self.risk_bound or not cfg.chance_constraint)
         it = 0
         while (start_ok and not self.at_goal[0] and it < cfg.max_iterations and self.n < n_max
                and self.at_goal[:self.n].sum() < cfg.max_goal_nodes):

@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxav.datatypes import ObstacleBelief, belief_from_boxes
+from jaxav.datatypes import DrivableArea, ObstacleBelief, belief_from_boxes
 from jaxav.planning.config import PlannerConfig
 from jaxav.planning.types import Problem
 from jaxav.sim.scenario import Scenario
@@ -29,8 +29,9 @@ class ProblemError(ValueError):
 def problem_with_beliefs(scenario: Scenario, cfg: PlannerConfig, obstacles: ObstacleBelief) -> Problem:
     """The problem of one (unbatched) scene with the given obstacle beliefs: the true ego
     state with the planner's localisation covariance ``cfg.initial_cov``, the goal with
-    ``cfg.goal_radius``, the chance bound ``1 - cfg.p_safe``, and the road (each cycle
-    of the closed loop)."""
+    ``cfg.goal_radius``, the chance bound ``1 - cfg.p_safe``, and the road, as the
+    drivable area (``DrivableArea.from_road``) and the lanes (each cycle of the closed
+    loop)."""
     return Problem(
         ego_state=scenario.ego_state,
         ego_cov=jnp.asarray(cfg.initial_cov, jnp.float32),
@@ -38,8 +39,9 @@ def problem_with_beliefs(scenario: Scenario, cfg: PlannerConfig, obstacles: Obst
         goal=scenario.goal[:2],
         goal_radius=jnp.asarray(cfg.goal_radius, jnp.float32),
         risk_bound=jnp.asarray(1.0 - cfg.p_safe, jnp.float32),
-        road=scenario.road,
+        area=DrivableArea.from_road(scenario.road),
         obstacles=obstacles,
+        road=scenario.road,
     )
 
 
@@ -85,7 +87,7 @@ def problem_checks(problem: Problem) -> list[Check]:
     """Every requirement on an unbatched problem, in the order they are reported (the
     finite values first): jittable, so that the compiled planner (``INVALID_INPUT``)
     and ``validate_problem`` (the first failing value, named) check exactly the same."""
-    obs, road = problem.obstacles, problem.road
+    obs, road, area = problem.obstacles, problem.road, problem.area
     valid = obs.valid
 
     def flat(x):
@@ -94,26 +96,28 @@ def problem_checks(problem: Problem) -> list[Check]:
     def per_slot(ok):  # [K, ...] -> [K], padding slots pass
         return jnp.all(ok.reshape(ok.shape[0], -1), -1) | ~valid
 
-    checks = [Check(name, "is not finite", jnp.isfinite(flat(x)), flat(x)) for name, x in (
+    lanes = [] if road is None else [("road.lane_width", road.lane_width)]
+    checks = [Check(name, "is not finite", jnp.isfinite(flat(x)), flat(x)) for name, x in [
         ("ego_state", problem.ego_state), ("ego_cov", problem.ego_cov), ("ego_half_extent", problem.ego_half_extent),
         ("goal", problem.goal), ("goal_radius", problem.goal_radius), ("risk_bound", problem.risk_bound),
-        ("road.lane_width", road.lane_width), ("road.x_min", road.x_min), ("road.x_max", road.x_max))]
+        ("area.bounds", area.bounds), ("area.vertices", area.vertices), ("area.offsets", area.offsets)] + lanes]
     checks += [Check(f"obstacles.{name}", "is not finite", per_slot(jnp.isfinite(getattr(obs, name))),
                      getattr(obs, name)) for name in OBSTACLE_FIELDS]
-    width = road.lane_width * road.num_lanes
-
-    def on_road(xy):
-        return ((xy[0] >= road.x_min) & (xy[0] <= road.x_max) & (xy[1] >= 0.0) & (xy[1] <= width))[None]
-
-    bounds = "lies outside the road x in [x_min, x_max], y in [0, lane_width * num_lanes]"
+    outside = "lies outside the drivable area (area.bounds less its keep-out polygons)"
     checks += [
         Check("risk_bound", "must lie in (0, 1) (it is 1 - p_safe)",
               flat((problem.risk_bound > 0.0) & (problem.risk_bound < 1.0)), flat(problem.risk_bound)),
         Check("goal_radius", "must be positive", flat(problem.goal_radius > 0.0), flat(problem.goal_radius)),
         Check("ego_half_extent", "must be positive", problem.ego_half_extent > 0.0, problem.ego_half_extent),
-        Check("road.lane_width", "must be positive", flat(road.lane_width > 0.0), flat(road.lane_width)),
-        Check("road.num_lanes", "must be at least 1", flat(road.num_lanes >= 1), flat(road.num_lanes)),
-        Check("road.x_max", "must exceed road.x_min", flat(road.x_max > road.x_min), flat(road.x_max)),
+        Check("area.bounds", "must have x_min < x_max and y_min < y_max",
+              flat((area.bounds[0] < area.bounds[2]) & (area.bounds[1] < area.bounds[3])), area.bounds[None]),
+    ]
+    if road is not None:
+        checks += [
+            Check("road.lane_width", "must be positive", flat(road.lane_width > 0.0), flat(road.lane_width)),
+            Check("road.num_lanes", "must be at least 1", flat(road.num_lanes >= 1), flat(road.num_lanes)),
+        ]
+    checks += [
         Check("obstacles.half_extent", "must be positive", per_slot(obs.half_extent > 0.0), obs.half_extent),
         Check("obstacles.extent_std", "must not be negative", per_slot(obs.extent_std >= 0.0), obs.extent_std),
         Check("obstacles.existence", "must lie in [0, 1]", per_slot((obs.existence >= 0.0) & (obs.existence <= 1.0)),
@@ -124,8 +128,9 @@ def problem_checks(problem: Problem) -> list[Check]:
         Check("ego_cov", "is not symmetric positive semi-definite", _psd(problem.ego_cov)[None], problem.ego_cov[None]),
         Check("obstacles.position_cov", "is not symmetric positive semi-definite", per_slot(_psd(obs.position_cov)),
               obs.position_cov),
-        Check("ego_state position", bounds, on_road(problem.ego_state[:2]), problem.ego_state[None, :2]),
-        Check("goal position", bounds, on_road(problem.goal), problem.goal[None]),
+        Check("ego_state position", outside, area.contains_point(problem.ego_state[:2])[None],
+              problem.ego_state[None, :2]),
+        Check("goal position", outside, area.contains_point(problem.goal)[None], problem.goal[None]),
     ]
     return checks
 
@@ -138,10 +143,10 @@ def passes_checks(problem: Problem) -> jax.Array:
 def validate_problem(problem: Problem) -> None:
     """Raises ``ProblemError`` naming the first failing value of one unbatched problem
     (``problem_checks``: a non-finite value, with obstacles in valid slots only; a
-    non-positive size, goal radius or lane width; a chance bound outside (0, 1); a
+    non-positive size, goal radius or lane width; empty area bounds; a chance bound outside (0, 1); a
     negative extent std, entropy, mutual information or age; an existence outside
     [0, 1]; a covariance that is not symmetric positive semi-definite; a start or goal
-    outside the road). The jitted planner returns ``PlanResult.INVALID_INPUT`` for
+    outside the drivable area). The jitted planner returns ``PlanResult.INVALID_INPUT`` for
     exactly these problems."""
     for check in problem_checks(problem):
         ok = np.asarray(check.ok)

@@ -50,20 +50,22 @@ def node_cost(tree: tree_lib.Tree, cfg: PlannerConfig) -> jax.Array:
 
 
 def sample_targets(key: jax.Array, problem: Problem, keep: jax.Array, cfg: PlannerConfig) -> jax.Array:
-    """``[max_iterations, 2]`` samples from the free space of the road (Alg. 1): uniform
-    over the road between the start and the goal (plus margins), keeping the ego's half
-    width from the edges; of ``sample_tries`` draws the first outside every obstacle box
-    (grown by the ego half width) is used. Samples do not depend on the tree, so all are
-    drawn up front."""
-    road, half = problem.road, problem.ego_half_extent
-    start_x, goal_x = problem.ego_state[0], problem.goal[0]
-    lo = jnp.stack([jnp.maximum(road.x_min, jnp.minimum(start_x, goal_x) - cfg.sample_behind), half[1]])
-    hi = jnp.stack([jnp.minimum(road.x_max, jnp.maximum(start_x, goal_x) + cfg.sample_ahead), road.width - half[1]])
+    """``[max_iterations, 2]`` samples from the free space of the drivable area (Alg. 1):
+    uniform over the area's bounds between the start and the goal, ``sample_behind`` m
+    more on the low side of x and ``sample_ahead`` m more elsewhere (on a straight road
+    along +x: behind the start and beyond the goal, over the road's width), keeping the
+    ego's half width from the bounds; of ``sample_tries`` draws the first in the area
+    and outside every obstacle box (grown by the ego half width) is used. Samples do not
+    depend on the tree, so all are drawn up front."""
+    bounds, half = problem.area.bounds, problem.ego_half_extent
+    start, goal = problem.ego_state[:2], problem.goal
+    lo = jnp.maximum(bounds[:2] + half[1], jnp.minimum(start, goal) - jnp.asarray([cfg.sample_behind, cfg.sample_ahead]))
+    hi = jnp.minimum(bounds[2:] - half[1], jnp.maximum(start, goal) + cfg.sample_ahead)
     u = jax.random.uniform(key, (cfg.max_iterations, cfg.sample_tries, 2))
     points = lo + u * (hi - lo)  # [I, T, 2]
     flat = jnp.concatenate([points.reshape(-1, 2), jnp.zeros((points.shape[0] * points.shape[1], 1))], -1)
     inside = points_in_boxes(flat, problem.obstacles.boxes(), margin=half[1]) & keep  # [I * T, K]
-    free = ~jnp.any(inside, -1).reshape(points.shape[:2])
+    free = ~jnp.any(inside, -1).reshape(points.shape[:2]) & problem.area.contains_point(points)
     return points[jnp.arange(points.shape[0]), jnp.argmax(free, -1)]
 
 
@@ -113,8 +115,9 @@ def grow_tree(
     prediction = prediction_lib.predict(obs, keep, cfg)
     root, root_cov = problem.ego_state, problem.ego_cov
     root_risk, root_collision = risk_lib.pose_checks(root[:3], root_cov, 0.0, half, obs, obstacle_cov, keep)
-    start_ok = (problem.road.contains(root[:3], half) & ~root_collision
-                & risk_lib.chance_ok(root_risk, 0.0, problem.risk_bound, cfg))
+    area_risk, root_inside = problem.area.check(root[:3], half, root_cov[:2, :2])
+    root_risk = root_risk + area_risk
+    start_ok = root_inside & ~root_collision & risk_lib.chance_ok(root_risk, 0.0, problem.risk_bound, cfg)
     start_at_goal = jnp.sum((root[:2] - problem.goal) ** 2) <= problem.goal_radius**2
     tree = tree_lib.init(root, root_cov, root_risk, start_at_goal, cfg.max_nodes)
     samples = sample_targets(key, problem, keep, cfg)
@@ -236,17 +239,20 @@ def make_batch_planner(cfg: PlannerConfig, group_size: int = 1) -> Callable[[jax
 def check_path(path: Path, problem: Problem, cfg: PlannerConfig) -> tuple[jax.Array, jax.Array]:
     """Re-evaluates a path against ``problem``'s beliefs: per-waypoint risk ``[P]`` (Eq.
     22, with the path's own covariances and times) and feasibility ``[P]``
-    (``steer.node_checks``: road, collision, chance constraint, stop; True on padding)."""
+    (``steer.node_checks`` of each step from the waypoint before it: area, collision,
+    chance constraint, stop; True on padding)."""
     obs = problem.obstacles
     keep, obstacle_cov = risk_lib.kept_obstacles(obs, cfg), risk_lib.obstacle_covariance(obs, cfg)
     prediction = prediction_lib.predict(obs, keep, cfg)
-    r = jax.vmap(lambda s, c, t: risk_lib.checks_with_prediction(s[:3], c, t, problem.ego_half_extent, obs,
-                                                                 obstacle_cov, keep, cfg, prediction)[0])(
-        path.states, path.covs, path.time)
+    prev = jnp.concatenate([path.states[:1], path.states[:-1]])
+
+    def checks(state, cov, time, spent, before, stop):
+        return node_checks(state, cov, time, spent, problem, obstacle_cov, keep, cfg, prediction, stop, before)
+
+    r, _ = jax.vmap(lambda *a: checks(*a, stop=False))(path.states, path.covs, path.time, jnp.zeros_like(path.time),
+                                                        prev)
     r = jnp.where(path.valid, r, 0.0)
-    spent = jnp.cumsum(r) - r
-    _, ok = jax.vmap(lambda s, c, t, b: node_checks(s, c, t, b, problem, obstacle_cov, keep, cfg, prediction))(
-        path.states, path.covs, path.time, spent)
+    _, ok = jax.vmap(lambda *a: checks(*a, stop=True))(path.states, path.covs, path.time, jnp.cumsum(r) - r, prev)
     return r, ok | ~path.valid
 
 

@@ -2,8 +2,8 @@
 and the distance to the target drives the bicycle model (``jaxav.sim.dynamics.step``,
 dt 0.1 s, speed and steering limits) for at most ``max_steps`` steps; the pose
 covariance is propagated with the Jacobian of that closed-loop step (Eq. 17), and each
-step is checked for road bounds, collision with the nominal boxes and the chance
-constraint (Eq. 23), and whether it can stop safely (``can_stop``). A branch keeps its
+step is checked for the drivable area (the whole step, ``DrivableArea.check`` of its
+``swept_box``), collision with the nominal boxes and the chance constraint (Eq. 23), and whether it can stop safely (``can_stop``). A branch keeps its
 feasible prefix.
 
 The stop check is most of a node's cost (the manoeuvre integrated to rest and checked
@@ -31,6 +31,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from jaxav.datatypes import swept_box
 from jaxav.geometry import fast_atan2, wrap_angle
 from jaxav.planning import risk as risk_lib
 from jaxav.planning import stopping
@@ -117,13 +118,16 @@ class Lanes:
 def node_checks(
     state: jax.Array, cov: jax.Array, time: jax.Array, spent: jax.Array, problem: Problem, obstacle_cov: jax.Array,
     keep: jax.Array, cfg: PlannerConfig, prediction: Prediction | None = None, stop: bool = True,
+    prev: jax.Array | None = None,
 ) -> tuple[jax.Array, jax.Array]:
     """Risk ``[]`` (Eq. 22) and feasibility ``[]`` of a node at ``state [4]`` with pose
     covariance ``cov [3, 3]``, ``time`` s after the root and ``spent`` risk summed on the
-    path before it: on the road, free of the nominal boxes, within the chance
-    constraint (``risk.chance_ok``), and, with ``stop_check`` (and ``stop``: ``extend``
-    checks the stops itself, of the nodes that pass the rest only), able to stop safely
-    (``can_stop``: one of its two stopping manoeuvres passes the same tests).
+    path before it, reached from its parent's state ``prev [4]`` (``None``: the node
+    alone): the whole step from ``prev`` inside the drivable area (``swept_box``, and
+    the area's crossing risk in ``risk``), the node free of the nominal boxes, within
+    the chance constraint (``risk.chance_ok``), and, with ``stop_check`` (and ``stop``:
+    ``extend`` checks the stops itself, of the nodes that pass the rest only), able to
+    stop safely (``can_stop``: one of its two stopping manoeuvres passes the same tests).
 
     With ``stop_check`` the vehicles wholly behind the node in its lane
     (``stopping.followers``, as predicted to ``time``) are left to the stop
@@ -138,7 +142,10 @@ def node_checks(
         ahead = keep & ~stopping.followers(state[:3], moved, half, problem.obstacles)
     r, collision = risk_lib.checks_with_prediction(state[:3], cov, time, half, problem.obstacles, obstacle_cov, ahead,
                                                    cfg, moved=moved)
-    ok = problem.road.contains(state[:3], half) & ~collision & risk_lib.chance_ok(r, spent, problem.risk_bound, cfg)
+    area_risk, inside = problem.area.check(*swept_box(state[:3] if prev is None else prev[:3], state[:3], half),
+                                           cov[:2, :2])
+    r = r + area_risk
+    ok = inside & ~collision & risk_lib.chance_ok(r, spent, problem.risk_bound, cfg)
     if cfg.stop_check and stop:
         ok = ok & jnp.any(jnp.stack([can_stop(lane, state, cov, time, spent + r, problem, obstacle_cov, keep, cfg,
                                               prediction) for lane in range(2)]))
@@ -225,7 +232,8 @@ def extend(
         # (trigonometry included) inside every fused consumer.
         nxt, ncov, errors_now = jax.lax.optimization_barrier(
             step_with_covariance(state, cov, target, prev_errors, cfg))
-        r, feasible = node_checks(nxt, ncov, time, spent, problem, obstacle_cov, keep, cfg, prediction, stop=False)
+        r, feasible = node_checks(nxt, ncov, time, spent, problem, obstacle_cov, keep, cfg, prediction, stop=False,
+                                  prev=state)
         feasible = feasible & (depth < cfg.max_path_len)
         at_goal = jnp.sum((nxt[:2] - goal) ** 2) <= problem.goal_radius**2
         errors = tracking_errors(nxt, target)

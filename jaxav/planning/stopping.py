@@ -65,12 +65,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxav.datatypes import ObstacleBelief, Road
+from jaxav.datatypes import ObstacleBelief, Road, swept_box
 from jaxav.geometry import fast_atan2, fast_tan, wrap_angle
 from jaxav.planning import prediction as prediction_lib
 from jaxav.planning import risk as risk_lib
 from jaxav.planning.config import PlannerConfig
 from jaxav.planning.prediction import Prediction
+from jaxav.planning.problem import ProblemError
 from jaxav.planning.types import Problem
 from jaxav.sim.dynamics import clip_control
 
@@ -83,6 +84,9 @@ def stop_lanes(state: jax.Array, road: Road) -> jax.Array:
     """``[2]`` m: the centre lines a stop from ``state [4]`` may return to, the ``y`` of the
     lane holding the ego's centre first, then of the lane across the nearer lane line
     (the same lane again where that line is the road's edge)."""
+    if road is None:
+        raise ProblemError("road = None: the stop check needs the problem's lanes (Problem.road); a problem on a map without lanes "
+                         "has none: plan it with stop_check=False")
     lane = jnp.clip(jnp.floor(state[1] / road.lane_width), 0, road.num_lanes - 1)
     across = jnp.where(state[1] - road.lane_center(lane) >= 0.0, lane + 1, lane - 1)
     return road.lane_center(jnp.stack([lane, jnp.clip(across, 0, road.num_lanes - 1)]))
@@ -184,8 +188,9 @@ def stop_check(
     docstring): ``risk [n + 1]`` (Eq. 22 at each checked pose, ``stop_poses``, the node's
     covariance ``cov [3, 3]``, obstacles as ``prediction`` has them at ``time`` s plus the
     pose's time, followers braking from their predicted speed at ``time``, and leaders
-    with ``leader_decel``) and ``free []`` (every pose on the road and free of the
-    nominal boxes)."""
+    with ``leader_decel``, plus the drivable area's crossing risk) and ``free []`` (the
+    manoeuvre inside the drivable area from the node to rest, each interval between
+    checked poses as its ``swept_box``, and every pose free of the nominal boxes)."""
     obs = problem.obstacles
     at_node = prediction_lib.cv_time(prediction, time)
     behind = followers(state[:3], at_node, ego_half, obs)
@@ -193,8 +198,9 @@ def stop_check(
     ratio = prediction_lib.speed_ratio(prediction, time)  # [K] predicted over believed speed at the node
     speed = ratio * jnp.sqrt(jnp.sum(obs.velocity**2, -1))
     poses, elapsed = stop_poses(state, lane_y, cfg)
+    before = jnp.concatenate([state[None, :3], poses[:-1]])  # each checked pose's predecessor
 
-    def one(pose, dt):
+    def one(pose, prev, dt):
         # Followers brake (and leaders with leader_decel); the others move on as predicted
         # until the ego is at rest (the rest pose is checked against them once, at the end
         # of the stop). Moved in time at the believed velocity (prediction.py).
@@ -208,9 +214,10 @@ def stop_check(
         moved, t = jnp.where(behind, braking(cfg.follower_decel), moved), jnp.where(behind, time + dt, t)
         r, collision = risk_lib.checks_with_prediction(pose, cov, t, ego_half, obs, obstacle_cov, keep, cfg,
                                                        moved=moved)
-        return r, ~collision & problem.road.contains(pose, ego_half)
+        area_risk, inside = problem.area.check(*swept_box(prev, pose, ego_half), cov[:2, :2])
+        return r + area_risk, ~collision & inside
 
-    r, ok = jax.vmap(one)(poses, elapsed)
+    r, ok = jax.vmap(one)(poses, before, elapsed)
     return r, jnp.all(ok)
 
 

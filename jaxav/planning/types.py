@@ -1,6 +1,6 @@
 """Planner inputs and outputs as fixed-shape pytrees: the planning problem, the returned
-path and the plan result. The tree is in ``tree.py``; the obstacle beliefs and the road
-the problem holds are shared types (``jaxav.datatypes``)."""
+path and the plan result. The tree is in ``tree.py``; the obstacle beliefs, the drivable
+area and the road the problem holds are shared types (``jaxav.datatypes``)."""
 
 from __future__ import annotations
 
@@ -10,13 +10,17 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from jaxav.datatypes import ObstacleBelief, Road
+from jaxav.datatypes import DrivableArea, ObstacleBelief, Road
 from jaxav.planning.tree import Tree
 
 
 @struct.dataclass
 class Problem:
-    """One planning problem: the ego belief, the goal, the road and the obstacles."""
+    """One planning problem: the ego belief, the goal, where the ego may drive, the
+    obstacles, and the lanes. ``area`` decides where the footprint may be (exact test and
+    chance constraint, ``DrivableArea.check``); ``road`` gives the lane centre lines the
+    stopping manoeuvre returns to (``stopping.stop_lanes``), and is ``None`` on a map
+    without lanes, which a planner with ``stop_check`` refuses."""
 
     ego_state: jax.Array  # [4] (x, y, yaw, v), mean
     ego_cov: jax.Array  # [3, 3] pose covariance
@@ -24,8 +28,9 @@ class Problem:
     goal: jax.Array  # [2] m, goal position (heading free)
     goal_radius: jax.Array  # [] m
     risk_bound: jax.Array  # [] chance bound 1 - p_safe (Eq. 23): an input, one compiled planner serves any p_safe
-    road: Road
+    area: DrivableArea
     obstacles: ObstacleBelief
+    road: Road | None = None
 
 
 @struct.dataclass

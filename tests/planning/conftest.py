@@ -3,7 +3,7 @@
 import jax.numpy as jnp
 import pytest
 
-from jaxav.datatypes import Road, belief_from_boxes
+from jaxav.datatypes import DrivableArea, Road, belief_from_boxes
 from jaxav.planning import PlannerConfig
 from jaxav.planning.types import Problem
 
@@ -17,6 +17,8 @@ def make_problem(cars=(), ego=(0.0, 1.5 * LANE, 0.0, 8.0), goal=(38.0, 2.5 * LAN
     boxes = jnp.array([[x, (lane + 0.5) * LANE, 0.75, 4.0, 1.7, 1.5, 0.0] for x, lane, _ in cars]
                       or jnp.zeros((0, 7)), jnp.float32).reshape(-1, 7)
     speed = jnp.array([s for _, _, s in cars], jnp.float32)
+    road = Road(lane_width=jnp.asarray(LANE), num_lanes=jnp.asarray(4, jnp.int32), x_min=jnp.asarray(-30.0),
+                x_max=jnp.asarray(90.0))
     return Problem(
         ego_state=jnp.array(ego, jnp.float32),
         ego_cov=jnp.asarray(cfg.initial_cov, jnp.float32),
@@ -24,9 +26,9 @@ def make_problem(cars=(), ego=(0.0, 1.5 * LANE, 0.0, 8.0), goal=(38.0, 2.5 * LAN
         goal=jnp.array(goal, jnp.float32),
         goal_radius=jnp.asarray(cfg.goal_radius, jnp.float32),
         risk_bound=jnp.asarray(1.0 - cfg.p_safe, jnp.float32),
-        road=Road(lane_width=jnp.asarray(LANE), num_lanes=jnp.asarray(4, jnp.int32), x_min=jnp.asarray(-30.0),
-                  x_max=jnp.asarray(90.0)),
+        area=DrivableArea.from_road(road),
         obstacles=belief_from_boxes(boxes, speed, jnp.ones(len(cars), bool), capacity, position_std, extent_std),
+        road=road,
     )
 
 

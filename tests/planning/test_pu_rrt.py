@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from jaxav.config import load_config
+from jaxav.datatypes import swept_box
 from jaxav.geometry import bev_boxes_overlap
 from jaxav.planning import (
     Path,
@@ -49,14 +50,17 @@ def waypoint_checks(problem, path, cfg):
     """Per waypoint of the whole padded path ``[P]``, recomputed independently of the
     tree: the chance value, a collision with a kept box, the road test, a SAT overlap of
     the nominal boxes at the waypoint's time, and (``stop_check``) the largest risk and the
-    feasibility of the stops to its two lanes. One compilation per configuration, whatever the path's length."""
+    feasibility of the stops to its two lanes. The chance value adds the drivable area's
+    crossing risk of the step from the waypoint before (tests/planning/test_area.py
+    checks that term). One compilation per configuration, whatever the path's length."""
     keep = risk.kept_obstacles(problem.obstacles, cfg)
     s_j = risk.obstacle_covariance(problem.obstacles, cfg)
     predicted = prediction.predict(problem.obstacles, keep, cfg)
     half = problem.ego_half_extent
 
-    def one(state, cov, time):
+    def one(state, prev, cov, time):
         r, hit = risk.checks_with_prediction(state[:3], cov, time, half, problem.obstacles, s_j, keep, cfg, predicted)
+        r = r + problem.area.check(*swept_box(prev[:3], state[:3], half), cov[:2, :2])[0]
         ego = jnp.concatenate([state[:2], jnp.zeros(1), 2 * half, jnp.ones(1), state[2:3]])
         boxes = problem.obstacles.boxes(prediction.cv_time(predicted, time))
         overlap = jax.vmap(lambda b: bev_boxes_overlap(ego, b))(boxes) & keep
@@ -65,7 +69,8 @@ def waypoint_checks(problem, path, cfg):
         return {"risk": r, "hit": hit, "road": problem.road.contains(state[:3], half), "overlap": overlap.any(),
                 "stop_risk": stop_r.max(-1), "stop_ok": stop_ok}  # [2] each: the stops to the two lanes
 
-    return jax.vmap(one)(path.states, path.covs, path.time)
+    prev = jnp.concatenate([path.states[:1], path.states[:-1]])
+    return jax.vmap(one)(path.states, prev, path.covs, path.time)
 
 
 def assert_path_is_safe(problem, result, cfg, chance=True):
@@ -174,7 +179,7 @@ def _bad_inputs(base):
         "ego_half_extent": base.replace(ego_half_extent=jnp.array([2.25, -0.9])),
         "road.lane_width": base.replace(road=road.replace(lane_width=jnp.asarray(-3.6))),
         "road.num_lanes": base.replace(road=road.replace(num_lanes=jnp.asarray(0, jnp.int32))),
-        "road.x_max": base.replace(road=road.replace(x_max=jnp.asarray(-40.0))),
+        "area.bounds": base.replace(area=base.area.replace(bounds=base.area.bounds.at[2].set(-40.0))),
         "obstacles.half_extent": obstacle(half_extent=obs.half_extent.at[0].set(jnp.array([-2.0, 0.85]))),
         "obstacles.extent_std": obstacle(extent_std=obs.extent_std.at[2, 1].set(-0.1)),
         "obstacles.existence": obstacle(existence=obs.existence.at[0].set(1.5)),
