@@ -72,7 +72,8 @@ class DrivableArea:
         raises ``AreaError`` naming ``where[i]`` for a polygon with fewer than three
         distinct vertices, a non-finite value, or one that is not convex."""
         bounds = np.asarray(bounds, np.float64)
-        if bounds.shape != (4,) or not np.isfinite(bounds).all() or not (bounds[0] < bounds[2] and bounds[1] < bounds[3]):
+        if (bounds.shape != (4,) or not np.isfinite(bounds).all()
+                or not (bounds[0] < bounds[2] and bounds[1] < bounds[3])):
             raise AreaError(f"bounds = {bounds.tolist()} must be four finite numbers x_min < x_max, y_min < y_max")
         polygons = [_convex_ccw(p, f"{where}[{i}]") for i, p in enumerate(keep_out)]
         k = max(len(polygons), 1) if capacity is None else capacity

@@ -59,7 +59,8 @@ def sample_targets(key: jax.Array, problem: Problem, keep: jax.Array, cfg: Plann
     depend on the tree, so all are drawn up front."""
     bounds, half = problem.area.bounds, problem.ego_half_extent
     start, goal = problem.ego_state[:2], problem.goal
-    lo = jnp.maximum(bounds[:2] + half[1], jnp.minimum(start, goal) - jnp.asarray([cfg.sample_behind, cfg.sample_ahead]))
+    margin_low = jnp.asarray([cfg.sample_behind, cfg.sample_ahead])
+    lo = jnp.maximum(bounds[:2] + half[1], jnp.minimum(start, goal) - margin_low)
     hi = jnp.minimum(bounds[2:] - half[1], jnp.maximum(start, goal) + cfg.sample_ahead)
     u = jax.random.uniform(key, (cfg.max_iterations, cfg.sample_tries, 2))
     points = lo + u * (hi - lo)  # [I, T, 2]

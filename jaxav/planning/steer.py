@@ -3,8 +3,8 @@ and the distance to the target drives the bicycle model (``jaxav.sim.dynamics.st
 dt 0.1 s, speed and steering limits) for at most ``max_steps`` steps; the pose
 covariance is propagated with the Jacobian of that closed-loop step (Eq. 17), and each
 step is checked for the drivable area (the whole step, ``DrivableArea.check`` of its
-``swept_box``), collision with the nominal boxes and the chance constraint (Eq. 23), and whether it can stop safely (``can_stop``). A branch keeps its
-feasible prefix.
+``swept_box``), collision with the nominal boxes and the chance constraint (Eq. 23),
+and whether it can stop safely (``can_stop``). A branch keeps its feasible prefix.
 
 The stop check is most of a node's cost (the manoeuvre integrated to rest and checked
 at seven poses, towards each of two lanes) and on a CPU a vmapped function costs about

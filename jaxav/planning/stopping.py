@@ -85,8 +85,8 @@ def stop_lanes(state: jax.Array, road: Road) -> jax.Array:
     lane holding the ego's centre first, then of the lane across the nearer lane line
     (the same lane again where that line is the road's edge)."""
     if road is None:
-        raise ProblemError("road = None: the stop check needs the problem's lanes (Problem.road); a problem on a map without lanes "
-                         "has none: plan it with stop_check=False")
+        raise ProblemError("road = None: the stop check needs the problem's lanes (Problem.road), which a "
+                           "problem on a map without lanes has not: plan it with stop_check=False")
     lane = jnp.clip(jnp.floor(state[1] / road.lane_width), 0, road.num_lanes - 1)
     across = jnp.where(state[1] - road.lane_center(lane) >= 0.0, lane + 1, lane - 1)
     return road.lane_center(jnp.stack([lane, jnp.clip(across, 0, road.num_lanes - 1)]))
