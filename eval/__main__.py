@@ -24,6 +24,9 @@
   equilibrium and unavoidable starts, with the earlier generator beside it.
 - ``python -m eval coverage``: which vehicles the first frame's beliefs hold, by where
   they are around the ego (``jaxav.closed_loop.coverage``), over the config's sets.
+- ``python -m eval map [--map configs/maps/l_crossing.json]``: PU-RRT and CC-RRT on a
+  map file's scene, many trials, every path checked between its waypoints
+  (``eval/maps.py``).
 """
 
 from __future__ import annotations
@@ -342,6 +345,10 @@ def _subcommand(argv: list[str]) -> int:
         return tracking(argv[1:])
     if argv[:1] == ["coverage"]:
         return coverage(argv[1:])
+    if argv[:1] == ["map"]:
+        from eval import maps
+
+        return maps.main(argv[1:])
     return closed_loop(argv)
 
 

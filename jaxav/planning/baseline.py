@@ -144,7 +144,7 @@ class BaselinePlanner:
             t = time + (s + 1) * cfg.dt
             r, collision = self._checks(nxt, cov, t)
             r_area, inside = self._area(state, nxt, cov)
-            r += r_area
+            r += r_area if cfg.boundary_chance else 0.0
             ok = inside and not collision and depth + s + 1 < cfg.max_path_len
             if not ok or (cfg.chance_constraint and r >= self.risk_bound):
                 break
@@ -200,7 +200,7 @@ class BaselinePlanner:
         self.state[0], self.cov_n[0] = root, np.asarray(problem.ego_cov, float)
         r0, collision = self._checks(root, self.cov_n[0], 0.0)
         r_area, inside = self._area(root, root, self.cov_n[0])
-        r0 += r_area
+        r0 += r_area if cfg.boundary_chance else 0.0
         self.risk[0] = self.risk_sum[0] = r0
         self.at_goal[0] = np.sum((root[:2] - self.goal) ** 2) <= self.goal_radius**2
         self.n = 1

@@ -1,4 +1,4 @@
-"""Figure of a plan in the style of the paper's Fig. 3 and 7: the road, the obstacles
+"""Figure of a plan in the style of the paper's Fig. 3 and 7: the drivable area, the obstacles
 with their uncertainty ellipses, the tree, and the selected path with the ego's
 position-uncertainty ellipses (matplotlib, Agg backend; import this module only to draw).
 """
@@ -11,7 +11,9 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.collections import LineCollection  # noqa: E402
-from matplotlib.patches import Ellipse  # noqa: E402
+from matplotlib.patches import Ellipse, Polygon  # noqa: E402
+
+from jaxav.datatypes import DrivableArea  # noqa: E402
 
 from jaxav.planning import risk as risk_lib  # noqa: E402
 from jaxav.planning.config import PlannerConfig  # noqa: E402
@@ -49,14 +51,23 @@ def obstacle_ellipse_axes(problem: Problem, cfg: PlannerConfig) -> np.ndarray:
     return np.asarray(obs.half_extent) + std
 
 
+def draw_area(ax, area: DrivableArea) -> None:
+    """Draws the drivable area: its bounds in light grey with a dark outline, the keep-out
+    polygons in mid grey over them."""
+    x0, y0, x1, y1 = np.asarray(area.bounds, float)
+    ax.add_patch(plt.Rectangle((x0, y0), x1 - x0, y1 - y0, fc="0.93", ec="0.3", lw=1.2, zorder=0))
+    for vertices, edges in zip(np.asarray(area.vertices)[np.asarray(area.valid)],
+                               np.asarray(area.edge_valid)[np.asarray(area.valid)]):
+        ax.add_patch(Polygon(vertices[edges], closed=True, fc="0.72", ec="0.3", lw=1.0, zorder=1))
+
+
 def plot_plan(ax, problem: Problem, result: PlanResult, cfg: PlannerConfig, ellipse_every: int = 5,
               n_std: float = 2.0, title: str | None = None) -> None:
-    """Draws one (unbatched) problem and its plan on ``ax``: lanes, obstacles (kept ones
-    in blue, filtered misdetections dashed grey) with Eq. 15 ellipses, tree edges in
-    grey, the selected path in red with the ``n_std`` ego position ellipse at every
-    ``ellipse_every``-th waypoint, start and goal."""
-    road = problem.road
-    width = float(road.lane_width * road.num_lanes)
+    """Draws one (unbatched) problem and its plan on ``ax``: the drivable area
+    (``draw_area``) and its lanes, obstacles (kept ones in blue, filtered misdetections
+    dashed grey) with Eq. 15 ellipses, tree edges in grey, the selected path in red with
+    the ``n_std`` ego position ellipse at every ``ellipse_every``-th waypoint, start and
+    goal."""
     path = result.path
     valid = np.asarray(path.valid)
     states = np.asarray(path.states)[valid]
@@ -64,14 +75,13 @@ def plot_plan(ax, problem: Problem, result: PlanResult, cfg: PlannerConfig, elli
     n = int(tree.num_nodes)
     nodes = np.asarray(tree.state)[:n]
     goal = np.asarray(problem.goal)
-    xs = np.concatenate([nodes[:, 0], [float(problem.ego_state[0]), goal[0]]])
-    x0, x1 = max(float(road.x_min), xs.min() - 10.0), min(float(road.x_max), xs.max() + 10.0)
-
-    ax.add_patch(plt.Rectangle((x0, 0.0), x1 - x0, width, color="0.93", zorder=0))
-    for lane in range(1, int(road.num_lanes)):
+    points = np.concatenate([nodes[:, :2], np.asarray(problem.ego_state)[None, :2], goal[None]])
+    bounds = np.asarray(problem.area.bounds, float)
+    (x0, y0), (x1, y1) = np.maximum(bounds[:2], points.min(0) - 10.0), np.minimum(bounds[2:], points.max(0) + 10.0)
+    draw_area(ax, problem.area)
+    road = problem.road
+    for lane in range(1, 0 if road is None else int(road.num_lanes)):
         ax.plot([x0, x1], [lane * float(road.lane_width)] * 2, color="0.6", ls=(0, (4, 4)), lw=0.8, zorder=1)
-    ax.plot([x0, x1], [0, 0], color="0.3", lw=1.2)
-    ax.plot([x0, x1], [width, width], color="0.3", lw=1.2)
 
     obs = problem.obstacles
     keep = np.asarray(risk_lib.kept_obstacles(obs, cfg))
@@ -97,8 +107,8 @@ def plot_plan(ax, problem: Problem, result: PlanResult, cfg: PlannerConfig, elli
     draw_boxes(ax, _ego_box(np.asarray(problem.ego_state), problem), "tab:red", "ego", lw=2.0)
     ax.add_patch(plt.Circle(tuple(goal), float(problem.goal_radius), color="tab:green", alpha=0.4, zorder=3))
     ax.plot(goal[0], goal[1], marker="*", ms=12, color="tab:green", ls="none", label="goal", zorder=5)
-    ax.set_xlim(x0, x1)
-    ax.set_ylim(-2.0, width + 2.0)
+    ax.set_xlim(x0 - 2.0, x1 + 2.0)
+    ax.set_ylim(y0 - 2.0, y1 + 2.0)
     ax.set_aspect("equal")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")

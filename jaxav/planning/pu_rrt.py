@@ -117,7 +117,7 @@ def grow_tree(
     root, root_cov = problem.ego_state, problem.ego_cov
     root_risk, root_collision = risk_lib.pose_checks(root[:3], root_cov, 0.0, half, obs, obstacle_cov, keep)
     area_risk, root_inside = problem.area.check(root[:3], half, root_cov[:2, :2])
-    root_risk = root_risk + area_risk
+    root_risk = root_risk + area_risk if cfg.boundary_chance else root_risk
     start_ok = root_inside & ~root_collision & risk_lib.chance_ok(root_risk, 0.0, problem.risk_bound, cfg)
     start_at_goal = jnp.sum((root[:2] - problem.goal) ** 2) <= problem.goal_radius**2
     tree = tree_lib.init(root, root_cov, root_risk, start_at_goal, cfg.max_nodes)

@@ -123,8 +123,8 @@ def node_checks(
     """Risk ``[]`` (Eq. 22) and feasibility ``[]`` of a node at ``state [4]`` with pose
     covariance ``cov [3, 3]``, ``time`` s after the root and ``spent`` risk summed on the
     path before it, reached from its parent's state ``prev [4]`` (``None``: the node
-    alone): the whole step from ``prev`` inside the drivable area (``swept_box``, and
-    the area's crossing risk in ``risk``), the node free of the nominal boxes, within
+    alone): the whole step from ``prev`` inside the drivable area (``swept_box``; with
+    ``boundary_chance`` the area's crossing risk adds to ``risk``), the node free of the nominal boxes, within
     the chance constraint (``risk.chance_ok``), and, with ``stop_check`` (and ``stop``:
     ``extend`` checks the stops itself, of the nodes that pass the rest only), able to
     stop safely (``can_stop``: one of its two stopping manoeuvres passes the same tests).
@@ -144,24 +144,29 @@ def node_checks(
                                                    cfg, moved=moved)
     area_risk, inside = problem.area.check(*swept_box(state[:3] if prev is None else prev[:3], state[:3], half),
                                            cov[:2, :2])
-    r = r + area_risk
+    r = r + area_risk if cfg.boundary_chance else r
     ok = inside & ~collision & risk_lib.chance_ok(r, spent, problem.risk_bound, cfg)
     if cfg.stop_check and stop:
+        wheel = None if prev is None or problem.road is not None else stopping.held_steer(prev, state, cfg)
         ok = ok & jnp.any(jnp.stack([can_stop(lane, state, cov, time, spent + r, problem, obstacle_cov, keep, cfg,
-                                              prediction) for lane in range(2)]))
+                                              prediction, wheel) for lane in range(2)]))
     return r, ok
 
 
 def can_stop(
     lane: int, state: jax.Array, cov: jax.Array, time: jax.Array, spent: jax.Array, problem: Problem,
     obstacle_cov: jax.Array, keep: jax.Array, cfg: PlannerConfig, prediction: Prediction | None = None,
+    steer: jax.Array | None = None,
 ) -> jax.Array:
     """``[]`` bool: the node's stop towards its ``lane``-th (0 or 1) ``stopping.stop_lanes``
     is free and within the chance constraint after ``spent``, the risk summed on the path
-    up to the node itself (``stopping.stop_check``, ``stopping.stop_ok``)."""
-    lane_y = stopping.stop_lanes(state, problem.road)[lane]
+    up to the node itself (``stopping.stop_check``, ``stopping.stop_ok``). Without lanes
+    the two stops hold the wheel at ``steer`` (``stopping.held_steer``; lane 0) or
+    straight (lane 1)."""
+    lane_y = None if problem.road is None else stopping.stop_lanes(state, problem.road)[lane]
+    steer = None if lane == 1 else steer
     risk, free = stopping.stop_check(state, cov, time, lane_y, problem.ego_half_extent, problem, obstacle_cov, keep,
-                                     cfg, prediction)
+                                     cfg, prediction, steer)
     return stopping.stop_ok(risk[None], free[None], spent, problem.risk_bound, cfg)[0]
 
 
@@ -252,9 +257,12 @@ def extend(
         risk_sum = lanes.risk_sum + r
         if cfg.stop_check:  # the stops of the steps that pass the rest; the second lane's where the first fails
             nodes = (nxt, ncov, time, risk_sum)
+            if problem.road is None:  # without lanes the stop holds the wheel where the step left it
+                nodes += (jax.vmap(stopping.held_steer, (0, 0, None))(lanes.state, nxt, cfg),)
 
             def towards(lane):
-                return lambda *node: can_stop(lane, *node, problem, obstacle_cov, keep, cfg, prediction)
+                return lambda *node: can_stop(lane, *node[:4], problem, obstacle_cov, keep, cfg, prediction,
+                                              *node[4:])
 
             first = on_selected(towards(0), running & feasible, nodes, cfg.stop_batch, batch_axis)
             second = on_selected(towards(1), running & feasible & ~first, nodes, cfg.stop_batch, batch_axis)

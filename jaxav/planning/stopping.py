@@ -4,7 +4,8 @@ A car that can always stop safely never has to drive on into a collision. The
 stopping manoeuvre brakes at ``stop_decel`` while steering towards one lane's centre
 line, held for the whole stop (``stop_control``), so a stop that starts
 mid-lane-change turns back into one lane instead of ending across the lane line along
-a slanted heading. The lane is one of two (``stop_lanes``): the lane holding the ego's
+a slanted heading (on a map without lanes, ``Problem.road`` None, the two stops hold
+the wheel where the node's step left it, or straight). The lane is one of two (``stop_lanes``): the lane holding the ego's
 centre, or the lane across the nearer lane line. Mid-lane-change the second is the
 lane the ego came from: a stop whose centre has just crossed into a lane with a slow
 or stopped car close ahead can turn back instead of braking into it (re-choosing the
@@ -85,8 +86,8 @@ def stop_lanes(state: jax.Array, road: Road) -> jax.Array:
     lane holding the ego's centre first, then of the lane across the nearer lane line
     (the same lane again where that line is the road's edge)."""
     if road is None:
-        raise ProblemError("road = None: the stop check needs the problem's lanes (Problem.road), which a "
-                           "problem on a map without lanes has not: plan it with stop_check=False")
+        raise ProblemError("road = None: a stop towards a lane needs the problem's lanes (Problem.road), which a "
+                           "problem on a map without lanes has not")
     lane = jnp.clip(jnp.floor(state[1] / road.lane_width), 0, road.num_lanes - 1)
     across = jnp.where(state[1] - road.lane_center(lane) >= 0.0, lane + 1, lane - 1)
     return road.lane_center(jnp.stack([lane, jnp.clip(across, 0, road.num_lanes - 1)]))
@@ -99,12 +100,27 @@ def lane_centre_heading(state: jax.Array, lane_y: jax.Array, cfg: PlannerConfig)
     return fast_atan2(lane_y - state[1], lookahead)
 
 
-def stop_control(state: jax.Array, lane_y: jax.Array, cfg: PlannerConfig, decel: float | None = None) -> jax.Array:
+def held_steer(prev: jax.Array, state: jax.Array, cfg: PlannerConfig) -> jax.Array:
+    """``[]`` rad: the steering angle of the step from ``prev [4]`` to ``state [4]`` (the
+    bicycle's yaw rate ``v / L tan(steer)`` at ``prev``'s speed), what a stop without
+    lanes holds."""
+    rate = wrap_angle(state[2] - prev[2]) / cfg.dt
+    steer = jnp.arctan(rate * cfg.vehicle.wheelbase / jnp.maximum(prev[3], 1e-3))
+    return jnp.clip(steer, -cfg.vehicle.max_steer, cfg.vehicle.max_steer)
+
+
+def stop_control(state: jax.Array, lane_y: jax.Array | None, cfg: PlannerConfig,
+                 decel: float | None = None, steer: jax.Array | None = None) -> jax.Array:
     """``[2]`` control of the stopping manoeuvre at ``state [4]`` towards the centre line
     ``lane_y`` (held for the whole stop, ``stop_lanes``): deceleration ``decel``
     (default ``stop_decel``, what the check assumes) and the steering angle
-    ``stop_gain`` times the heading error to ``lane_centre_heading``."""
-    steer = cfg.stop_gain * wrap_angle(lane_centre_heading(state, lane_y, cfg) - state[2])
+    ``stop_gain`` times the heading error to ``lane_centre_heading``; ``lane_y=None``
+    (a problem without lanes): the wheel held at ``steer`` (``held_steer``; default
+    straight), so that a stop mid-turn goes on turning."""
+    if lane_y is None:
+        steer = jnp.zeros(()) if steer is None else steer
+    else:
+        steer = cfg.stop_gain * wrap_angle(lane_centre_heading(state, lane_y, cfg) - state[2])
     decel = cfg.stop_decel if decel is None else decel
     return clip_control(jnp.stack([-jnp.asarray(decel, jnp.float32), steer]), cfg.vehicle)
 
@@ -124,7 +140,8 @@ def stop_times(speed: jax.Array, cfg: PlannerConfig) -> jax.Array:
     return speed / cfg.stop_decel * jnp.asarray(np.sort(np.concatenate([by_time, by_distance])), jnp.float32)
 
 
-def stop_poses(state: jax.Array, lane_y: jax.Array, cfg: PlannerConfig) -> tuple[jax.Array, jax.Array]:
+def stop_poses(state: jax.Array, lane_y: jax.Array | None, cfg: PlannerConfig,
+               steer: jax.Array | None = None) -> tuple[jax.Array, jax.Array]:
     """Poses ``[n + 1, 3]`` of the stopping manoeuvre from ``state [4]`` towards the
     centre line ``lane_y`` and their times ``[n + 1]`` s after it starts: the poses at
     the ``n`` ``stop_times``, integrated in ``SUBSTEPS`` equal steps between two of them
@@ -133,9 +150,9 @@ def stop_poses(state: jax.Array, lane_y: jax.Array, cfg: PlannerConfig) -> tuple
     times = stop_times(state[3], cfg)
 
     def step(s, h):
-        steer = stop_control(s, lane_y, cfg)[1]
+        wheel = stop_control(s, lane_y, cfg, steer=steer)[1]
         v_mid = s[3] - 0.5 * cfg.stop_decel * h
-        yaw_rate = v_mid / cfg.vehicle.wheelbase * fast_tan(steer)
+        yaw_rate = v_mid / cfg.vehicle.wheelbase * fast_tan(wheel)
         yaw_mid = s[2] + 0.5 * yaw_rate * h
         nxt = jnp.stack([s[0] + v_mid * jnp.cos(yaw_mid) * h, s[1] + v_mid * jnp.sin(yaw_mid) * h,
                          wrap_angle(s[2] + yaw_rate * h), jnp.maximum(s[3] - cfg.stop_decel * h, 0.0)])
@@ -181,14 +198,16 @@ def braking_time(elapsed: jax.Array, speed: jax.Array, decel: float) -> jax.Arra
 
 
 def stop_check(
-    state: jax.Array, cov: jax.Array, time: jax.Array, lane_y: jax.Array, ego_half: jax.Array, problem: Problem,
+    state: jax.Array, cov: jax.Array, time: jax.Array, lane_y: jax.Array | None, ego_half: jax.Array,
+    problem: Problem,
     obstacle_cov: jax.Array, keep: jax.Array, cfg: PlannerConfig, prediction: Prediction | None = None,
+    steer: jax.Array | None = None,
 ) -> tuple[jax.Array, jax.Array]:
-    """The stopping manoeuvre from a node towards the centre line ``lane_y`` (module
-    docstring): ``risk [n + 1]`` (Eq. 22 at each checked pose, ``stop_poses``, the node's
+    """The stopping manoeuvre from a node towards the centre line ``lane_y`` (``None``:
+    the wheel held at ``steer``, ``stop_control``; module docstring): ``risk [n + 1]`` (Eq. 22 at each checked pose, ``stop_poses``, the node's
     covariance ``cov [3, 3]``, obstacles as ``prediction`` has them at ``time`` s plus the
     pose's time, followers braking from their predicted speed at ``time``, and leaders
-    with ``leader_decel``, plus the drivable area's crossing risk) and ``free []`` (the
+    with ``leader_decel``, plus the drivable area's crossing risk with ``boundary_chance``) and ``free []`` (the
     manoeuvre inside the drivable area from the node to rest, each interval between
     checked poses as its ``swept_box``, and every pose free of the nominal boxes)."""
     obs = problem.obstacles
@@ -197,7 +216,7 @@ def stop_check(
     ahead = None if cfg.leader_decel is None else leaders(state[:3], at_node, ego_half, obs)
     ratio = prediction_lib.speed_ratio(prediction, time)  # [K] predicted over believed speed at the node
     speed = ratio * jnp.sqrt(jnp.sum(obs.velocity**2, -1))
-    poses, elapsed = stop_poses(state, lane_y, cfg)
+    poses, elapsed = stop_poses(state, lane_y, cfg, steer)
     before = jnp.concatenate([state[None, :3], poses[:-1]])  # each checked pose's predecessor
 
     def one(pose, prev, dt):
@@ -215,7 +234,7 @@ def stop_check(
         r, collision = risk_lib.checks_with_prediction(pose, cov, t, ego_half, obs, obstacle_cov, keep, cfg,
                                                        moved=moved)
         area_risk, inside = problem.area.check(*swept_box(prev, pose, ego_half), cov[:2, :2])
-        return r + area_risk, ~collision & inside
+        return (r + area_risk if cfg.boundary_chance else r), ~collision & inside
 
     r, ok = jax.vmap(one)(poses, before, elapsed)
     return r, jnp.all(ok)
@@ -224,9 +243,16 @@ def stop_check(
 def stop_checks(
     state: jax.Array, cov: jax.Array, time: jax.Array, ego_half: jax.Array, problem: Problem,
     obstacle_cov: jax.Array, keep: jax.Array, cfg: PlannerConfig, prediction: Prediction | None = None,
+    steer: jax.Array | None = None,
 ) -> tuple[jax.Array, jax.Array]:
     """``stop_check`` towards each of the node's two ``stop_lanes``: ``risk [2, n + 1]``
-    and ``free [2]``. ``stop_ok`` says which of the two the node can take."""
+    and ``free [2]``. ``stop_ok`` says which of the two the node can take. Without
+    lanes (``problem.road`` None) they are the stops with the wheel held at ``steer`` and
+    held straight."""
+    if problem.road is None:
+        held, straight = (stop_check(state, cov, time, None, ego_half, problem, obstacle_cov, keep, cfg, prediction, s)
+                          for s in (steer, None))
+        return jnp.stack([held[0], straight[0]]), jnp.stack([held[1], straight[1]])
     return jax.vmap(lambda lane_y: stop_check(state, cov, time, lane_y, ego_half, problem, obstacle_cov, keep, cfg,
                                               prediction))(stop_lanes(state, problem.road))
 

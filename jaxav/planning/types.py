@@ -20,7 +20,8 @@ class Problem:
     obstacles, and the lanes. ``area`` decides where the footprint may be (exact test and
     chance constraint, ``DrivableArea.check``); ``road`` gives the lane centre lines the
     stopping manoeuvre returns to (``stopping.stop_lanes``), and is ``None`` on a map
-    without lanes, which a planner with ``stop_check`` refuses."""
+    without lanes, where the stop holds the wheel (``stopping.held_steer``) or
+    straightens it."""
 
     ego_state: jax.Array  # [4] (x, y, yaw, v), mean
     ego_cov: jax.Array  # [3, 3] pose covariance

@@ -50,9 +50,9 @@ def waypoint_checks(problem, path, cfg):
     """Per waypoint of the whole padded path ``[P]``, recomputed independently of the
     tree: the chance value, a collision with a kept box, the road test, a SAT overlap of
     the nominal boxes at the waypoint's time, and (``stop_check``) the largest risk and the
-    feasibility of the stops to its two lanes. The chance value adds the drivable area's
-    crossing risk of the step from the waypoint before (tests/planning/test_area.py
-    checks that term). One compilation per configuration, whatever the path's length."""
+    feasibility of the stops to its two lanes. With ``boundary_chance`` the chance value
+    adds the drivable area's crossing risk of the step from the waypoint before
+    (tests/planning/test_area.py checks that term). One compilation per configuration, whatever the path's length."""
     keep = risk.kept_obstacles(problem.obstacles, cfg)
     s_j = risk.obstacle_covariance(problem.obstacles, cfg)
     predicted = prediction.predict(problem.obstacles, keep, cfg)
@@ -60,7 +60,8 @@ def waypoint_checks(problem, path, cfg):
 
     def one(state, prev, cov, time):
         r, hit = risk.checks_with_prediction(state[:3], cov, time, half, problem.obstacles, s_j, keep, cfg, predicted)
-        r = r + problem.area.check(*swept_box(prev[:3], state[:3], half), cov[:2, :2])[0]
+        if cfg.boundary_chance:
+            r = r + problem.area.check(*swept_box(prev[:3], state[:3], half), cov[:2, :2])[0]
         ego = jnp.concatenate([state[:2], jnp.zeros(1), 2 * half, jnp.ones(1), state[2:3]])
         boxes = problem.obstacles.boxes(prediction.cv_time(predicted, time))
         overlap = jax.vmap(lambda b: bev_boxes_overlap(ego, b))(boxes) & keep
