@@ -55,20 +55,21 @@ class DrivableArea:
     @classmethod
     def from_road(cls, road: Road) -> "DrivableArea":
         """The straight road's strip ``x_min <= x <= x_max``, ``0 <= y <= width``, without
-        keep-out polygons: one padding slot (zero-size arrays break the reshapes of
-        batched code), jittable and vmappable over roads."""
+        keep-out polygons (capacity 0: the checks are the bounds' alone), jittable and
+        vmappable over roads."""
         zero = jnp.zeros_like(road.x_min)
         bounds = jnp.stack([road.x_min, zero, road.x_max, zero + road.width]).astype(jnp.float32)
-        return cls(bounds=bounds, vertices=jnp.zeros((1, 3, 2)), normals=jnp.zeros((1, 3, 2)),
-                   offsets=jnp.zeros((1, 3)), edge_valid=jnp.zeros((1, 3), bool), valid=jnp.zeros(1, bool))
+        batch = bounds.shape[:-1]
+        return cls(bounds=bounds, vertices=jnp.zeros(batch + (0, 3, 2)), normals=jnp.zeros(batch + (0, 3, 2)),
+                   offsets=jnp.zeros(batch + (0, 3)), edge_valid=jnp.zeros(batch + (0, 3), bool),
+                   valid=jnp.zeros(batch + (0,), bool))
 
     @classmethod
     def from_polygons(cls, bounds, keep_out, capacity: int | None = None, max_vertices: int | None = None,
                       where: str = "keep_out") -> "DrivableArea":
         """The area of ``bounds (x_min, y_min, x_max, y_max)`` less the convex polygons
         ``keep_out`` (sequences of ``(x, y)``, either orientation), padded to ``capacity``
-        polygons of ``max_vertices`` vertices (default: as many as given, at least one
-        slot). Host-side;
+        polygons of ``max_vertices`` vertices (default: as many as given). Host-side;
         raises ``AreaError`` naming ``where[i]`` for a polygon with fewer than three
         distinct vertices, a non-finite value, or one that is not convex."""
         bounds = np.asarray(bounds, np.float64)
@@ -76,7 +77,7 @@ class DrivableArea:
                 or not (bounds[0] < bounds[2] and bounds[1] < bounds[3])):
             raise AreaError(f"bounds = {bounds.tolist()} must be four finite numbers x_min < x_max, y_min < y_max")
         polygons = [_convex_ccw(p, f"{where}[{i}]") for i, p in enumerate(keep_out)]
-        k = max(len(polygons), 1) if capacity is None else capacity
+        k = len(polygons) if capacity is None else capacity
         v = max([3] + [len(p) for p in polygons]) if max_vertices is None else max_vertices
         if len(polygons) > k or any(len(p) > v for p in polygons):
             raise AreaError(f"{where}: {len(polygons)} polygons of up to {max(len(p) for p in polygons)} vertices "
@@ -104,7 +105,8 @@ class DrivableArea:
         x, y = xy[..., 0], xy[..., 1]
         b = self.bounds
         inside = (x >= b[0]) & (x <= b[2]) & (y >= b[1]) & (y <= b[3])
-        depth = jnp.einsum("...d,kvd->...kv", xy, self.normals) - self.offsets  # < 0 inside the edge's half-plane
+        x, y = x[..., None, None], y[..., None, None]
+        depth = x * self.normals[..., 0] + y * self.normals[..., 1] - self.offsets  # < 0 inside the edge's half-plane
         strictly_in = jnp.all((depth < 0.0) | ~self.edge_valid, -1) & self.valid  # [..., K]
         return inside & ~jnp.any(strictly_in, -1)
 
@@ -124,19 +126,20 @@ class DrivableArea:
         var = jnp.maximum(jnp.diagonal(position_cov), _MIN_VARIANCE)
         risk = jnp.sum(0.5 * (1.0 - erf(margins * jax.lax.rsqrt(2.0 * jnp.concatenate([var, var])))))
         inside = jnp.all(margins >= 0.0)
+        if self.capacity == 0:  # the straight road
+            return risk, inside
         # Keep-out polygons: separation along each edge normal n (the footprint's lowest
         # projection beyond the edge's offset) ...
         n = self.normals  # [K, V, 2]
         support = a * jnp.abs(n[..., 0] * c + n[..., 1] * s) + b * jnp.abs(-n[..., 0] * s + n[..., 1] * c)
         m_edge = jnp.where(self.edge_valid, n[..., 0] * pose[0] + n[..., 1] * pose[1] - support - self.offsets,
                            _NO_SEPARATION)
-        var_edge = jnp.einsum("kvi,ij,kvj->kv", n, position_cov, n)
+        var_edge = _quadratic(n[..., 0], n[..., 1], position_cov)
         # ... and along the ego's forward and left axes (the polygon's projection either side).
         rel = self.vertices - pose[:2]  # [K, V, 2]
         along = jnp.stack([rel[..., 0] * c + rel[..., 1] * s, -rel[..., 0] * s + rel[..., 1] * c], -1)  # [K, V, 2]
         m_axes = jnp.maximum(jnp.min(along, 1) - half_extent, -half_extent - jnp.max(along, 1))  # [K, 2]
-        axes = jnp.stack([jnp.stack([c, s]), jnp.stack([-s, c])])  # [2, 2]
-        var_axes = jnp.einsum("ai,ij,aj->a", axes, position_cov, axes)  # [2]
+        var_axes = _quadratic(jnp.stack([c, -s]), jnp.stack([s, c]), position_cov)  # [2]: along u, v
         margin = jnp.concatenate([m_edge, m_axes], -1)  # [K, V + 2]
         variance = jnp.maximum(jnp.concatenate([var_edge, jnp.broadcast_to(var_axes, m_axes.shape)], -1),
                                _MIN_VARIANCE)
@@ -154,13 +157,14 @@ def swept_box(start: jax.Array, end: jax.Array, half_extent: jax.Array) -> tuple
 
     - centre at the chord's midpoint, heading ``end``'s (so its axes ``u, v`` and their
       trigonometry are the node's own);
-    - a footprint turned by at most ``Delta`` from it lies within ``rho = 2 sin(Delta /
-      2) sqrt(a^2 + b^2) <= Delta sqrt(a^2 + b^2)`` of the one at ``end``'s heading;
+    - a footprint about its own centre, turned by ``phi`` (``|phi| <= Delta``) from
+      ``end``'s heading, reaches ``a |cos phi| + b |sin phi| <= a + b s`` along ``u`` and
+      ``b + a s`` along ``v``, ``s = min(Delta, 1) >= |sin phi|``;
     - its centre lies on the chord (half of it either side of the midpoint) or off it by
       at most the arc's sagitta ``e = d / 2 tan(Delta / 4) <= d / 2 (q + q^3 / 2)``, ``q =
       Delta / 4 <= pi / 4``;
 
-    so the half-extents ``(a + |chord . u| / 2 + rho + e, b + |chord . v| / 2 + rho +
+    so the half-extents ``(a + b s + |chord . u| / 2 + e, b + a s + |chord . v| / 2 +
     e)`` hold it. From a 0.1 s step at 15 m/s that grows the footprint by 0.75 m along
     the heading and by a few millimetres sideways in a lane change. ``start == end``
     gives the footprint itself."""
@@ -168,11 +172,17 @@ def swept_box(start: jax.Array, end: jax.Array, half_extent: jax.Array) -> tuple
     turn = jnp.abs(wrap_angle(end[2] - start[2]))
     c, s = jnp.cos(end[2]), jnp.sin(end[2])
     q = 0.25 * turn
-    spin = turn * jnp.sqrt(jnp.sum(half_extent**2))
+    spin = jnp.minimum(turn, 1.0) * half_extent[::-1]  # the other half-extent times the bound of |sin phi|
     sag = 0.5 * jnp.sqrt(jnp.sum(chord**2)) * (q + 0.5 * q**3)
     along = 0.5 * jnp.stack([jnp.abs(chord[0] * c + chord[1] * s), jnp.abs(-chord[0] * s + chord[1] * c)])
     centre = 0.5 * (start[:2] + end[:2])
     return jnp.concatenate([centre, end[2:3]]), half_extent + along + spin + sag
+
+
+def _quadratic(nx: jax.Array, ny: jax.Array, cov: jax.Array) -> jax.Array:
+    """``n^T cov n`` for the directions ``(nx, ny)`` (any shape), elementwise: small
+    matrix products are separate, slow kernels on a CPU."""
+    return nx * nx * cov[0, 0] + 2.0 * nx * ny * cov[0, 1] + ny * ny * cov[1, 1]
 
 
 def _convex_ccw(polygon, where: str) -> np.ndarray:

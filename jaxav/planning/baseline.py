@@ -81,9 +81,9 @@ class BaselinePlanner:
         chord, turn = pose[:2] - prev[:2], abs(_wrap(pose[2] - prev[2]))
         c, s = math.cos(pose[2]), math.sin(pose[2])
         q, d = 0.25 * turn, math.hypot(*chord)
-        grow = turn * math.hypot(a, b) + 0.5 * d * (q + 0.5 * q**3)
-        a = a + 0.5 * abs(chord[0] * c + chord[1] * s) + grow
-        b = b + 0.5 * abs(-chord[0] * s + chord[1] * c) + grow
+        sag, spin = 0.5 * d * (q + 0.5 * q**3), min(turn, 1.0)
+        a, b = (a + spin * b + 0.5 * abs(chord[0] * c + chord[1] * s) + sag,
+                b + spin * a + 0.5 * abs(-chord[0] * s + chord[1] * c) + sag)
         x, y = 0.5 * (prev[:2] + pose[:2])
         rx, ry = a * abs(c) + b * abs(s), a * abs(s) + b * abs(c)
         x0, y0, x1, y1 = self.bounds

@@ -230,9 +230,10 @@ def make_batch_planner(cfg: PlannerConfig, group_size: int = 1) -> Callable[[jax
     def plan_batch(keys: jax.Array, problems: Problem) -> PlanResult:
         if keys.shape[0] % group_size:
             raise ValueError(f"batch of {keys.shape[0]} problems is not a multiple of group_size={group_size}")
-        grouped = jax.tree.map(lambda x: x.reshape((-1, group_size) + x.shape[1:]), (keys, problems))
+        groups = keys.shape[0] // group_size  # explicit sizes: a -1 cannot be solved for zero-size leaves
+        grouped = jax.tree.map(lambda x: x.reshape((groups, group_size) + x.shape[1:]), (keys, problems))
         out = jax.lax.map(lambda args: group(*args), grouped)
-        return jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), out)
+        return jax.tree.map(lambda x: x.reshape((groups * group_size,) + x.shape[2:]), out)
 
     return plan_batch
 

@@ -66,7 +66,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxav.datatypes import ObstacleBelief, Road, swept_box
+from jaxav.datatypes import ObstacleBelief, Road
 from jaxav.geometry import fast_atan2, fast_tan, wrap_angle
 from jaxav.planning import prediction as prediction_lib
 from jaxav.planning import risk as risk_lib
@@ -147,6 +147,19 @@ def stop_poses(state: jax.Array, lane_y: jax.Array | None, cfg: PlannerConfig,
     the ``n`` ``stop_times``, integrated in ``SUBSTEPS`` equal steps between two of them
     (midpoint rule in speed and heading: the speed falls linearly, so a straight stop's
     distances are exact), then the rest pose ``REST_WAIT`` s later."""
+    return _checked(*stop_path(state, lane_y, cfg, steer))
+
+
+def _checked(substeps: jax.Array, times: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """``stop_poses`` from ``stop_path``: the last pose of each interval, and the rest pose."""
+    poses = substeps[:, -1]
+    return jnp.concatenate([poses, poses[-1:]]), jnp.concatenate([times, (times[-1] + REST_WAIT)[None]])
+
+
+def stop_path(state: jax.Array, lane_y: jax.Array | None, cfg: PlannerConfig,
+              steer: jax.Array | None = None) -> tuple[jax.Array, jax.Array]:
+    """Every integration pose ``[n, SUBSTEPS, 3]`` of the stop (``stop_poses``), the last
+    of each row at the row's time of ``stop_times`` ``[n]``."""
     times = stop_times(state[3], cfg)
 
     def step(s, h):
@@ -156,14 +169,13 @@ def stop_poses(state: jax.Array, lane_y: jax.Array | None, cfg: PlannerConfig,
         yaw_mid = s[2] + 0.5 * yaw_rate * h
         nxt = jnp.stack([s[0] + v_mid * jnp.cos(yaw_mid) * h, s[1] + v_mid * jnp.sin(yaw_mid) * h,
                          wrap_angle(s[2] + yaw_rate * h), jnp.maximum(s[3] - cfg.stop_decel * h, 0.0)])
-        return nxt, None
+        return nxt, nxt[:3]
 
     def interval(s, h):
-        s, _ = jax.lax.scan(step, s, jnp.full(SUBSTEPS, h))
-        return s, s[:3]
+        return jax.lax.scan(step, s, jnp.full(SUBSTEPS, h))
 
-    _, poses = jax.lax.scan(interval, state, jnp.diff(times, prepend=0.0) / SUBSTEPS)
-    return jnp.concatenate([poses, poses[-1:]]), jnp.concatenate([times, (times[-1] + REST_WAIT)[None]])
+    _, substeps = jax.lax.scan(interval, state, jnp.diff(times, prepend=0.0) / SUBSTEPS)
+    return substeps, times
 
 
 def followers(pose: jax.Array, moved: jax.Array, ego_half: jax.Array, obstacles: ObstacleBelief) -> jax.Array:
@@ -204,22 +216,29 @@ def stop_check(
     steer: jax.Array | None = None,
 ) -> tuple[jax.Array, jax.Array]:
     """The stopping manoeuvre from a node towards the centre line ``lane_y`` (``None``:
-    the wheel held at ``steer``, ``stop_control``; module docstring): ``risk [n + 1]`` (Eq. 22 at each checked pose, ``stop_poses``, the node's
-    covariance ``cov [3, 3]``, obstacles as ``prediction`` has them at ``time`` s plus the
-    pose's time, followers braking from their predicted speed at ``time``, and leaders
-    with ``leader_decel``, plus the drivable area's crossing risk with ``boundary_chance``) and ``free []`` (the
-    manoeuvre inside the drivable area from the node to rest, each interval between
-    checked poses as its ``swept_box``, and every pose free of the nominal boxes)."""
+    the wheel held at ``steer``, ``stop_control``; module docstring): ``risk [n + 1]``
+    (Eq. 22 at each checked pose, ``stop_poses``, the node's covariance ``cov [3, 3]``,
+    obstacles as ``prediction`` has them at ``time`` s plus the pose's time, followers
+    braking from their predicted speed at ``time``, and leaders with ``leader_decel``;
+    with ``boundary_chance`` plus the drivable area's crossing risk, the largest of the
+    interval before the pose) and ``free []`` (the footprint inside the drivable area at
+    every integration pose, ``stop_path``, and free of the nominal boxes at every
+    checked pose)."""
     obs = problem.obstacles
     at_node = prediction_lib.cv_time(prediction, time)
     behind = followers(state[:3], at_node, ego_half, obs)
     ahead = None if cfg.leader_decel is None else leaders(state[:3], at_node, ego_half, obs)
     ratio = prediction_lib.speed_ratio(prediction, time)  # [K] predicted over believed speed at the node
     speed = ratio * jnp.sqrt(jnp.sum(obs.velocity**2, -1))
-    poses, elapsed = stop_poses(state, lane_y, cfg, steer)
-    before = jnp.concatenate([state[None, :3], poses[:-1]])  # each checked pose's predecessor
+    path, times = stop_path(state, lane_y, cfg, steer)
+    poses, elapsed = _checked(path, times)
+    # The area at every integration pose, SUBSTEPS per interval: the swept boxes of those steps cost 13-30% more
+    # per benchmark lane-step (their trigonometry per pose), boxes over whole intervals (up to 7 m) turned 4 of
+    # 64 benchmark lane changes into fallbacks.
+    area_risk, inside = jax.vmap(lambda pose: problem.area.check(pose, ego_half, cov[:2, :2]))(path.reshape(-1, 3))
+    area_risk = jnp.concatenate([jnp.max(area_risk.reshape(path.shape[:2]), -1), jnp.zeros(1)])  # rest: none
 
-    def one(pose, prev, dt):
+    def one(pose, dt):
         # Followers brake (and leaders with leader_decel); the others move on as predicted
         # until the ego is at rest (the rest pose is checked against them once, at the end
         # of the stop). Moved in time at the believed velocity (prediction.py).
@@ -233,11 +252,10 @@ def stop_check(
         moved, t = jnp.where(behind, braking(cfg.follower_decel), moved), jnp.where(behind, time + dt, t)
         r, collision = risk_lib.checks_with_prediction(pose, cov, t, ego_half, obs, obstacle_cov, keep, cfg,
                                                        moved=moved)
-        area_risk, inside = problem.area.check(*swept_box(prev, pose, ego_half), cov[:2, :2])
-        return (r + area_risk if cfg.boundary_chance else r), ~collision & inside
+        return r, ~collision
 
-    r, ok = jax.vmap(one)(poses, before, elapsed)
-    return r, jnp.all(ok)
+    r, ok = jax.vmap(one)(poses, elapsed)
+    return (r + area_risk if cfg.boundary_chance else r), jnp.all(ok) & jnp.all(inside)
 
 
 def stop_checks(
