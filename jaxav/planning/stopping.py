@@ -5,8 +5,9 @@ stopping manoeuvre brakes at ``stop_decel`` while steering towards one lane's ce
 line, held for the whole stop (``stop_control``), so a stop that starts
 mid-lane-change turns back into one lane instead of ending across the lane line along
 a slanted heading (on a map without lanes, ``Problem.road`` None, the two stops hold
-the wheel where the node's step left it, or straight). The lane is one of two (``stop_lanes``): the lane holding the ego's
-centre, or the lane across the nearer lane line. Mid-lane-change the second is the
+the wheel where the node's step left it, or straight). The lane is one of two
+(``stop_lanes``): the lane holding the ego's centre, or the lane across the nearer lane
+line. Mid-lane-change the second is the
 lane the ego came from: a stop whose centre has just crossed into a lane with a slow
 or stopped car close ahead can turn back instead of braking into it (re-choosing the
 lane of the centre at every step, as this law did before, turned such stops into that
