@@ -223,8 +223,8 @@ def stop_check(
     braking from their predicted speed at ``time``, and leaders with ``leader_decel``;
     with ``boundary_chance`` plus the drivable area's crossing risk, the largest of the
     interval before the pose) and ``free []`` (the footprint inside the drivable area at
-    every integration pose, ``stop_path``, and free of the nominal boxes at every
-    checked pose)."""
+    every integration pose, ``stop_path``, or on an area without keep-out polygons at
+    every checked pose, and free of the nominal boxes at every checked pose)."""
     obs = problem.obstacles
     at_node = prediction_lib.cv_time(prediction, time)
     behind = followers(state[:3], at_node, ego_half, obs)
@@ -233,11 +233,13 @@ def stop_check(
     speed = ratio * jnp.sqrt(jnp.sum(obs.velocity**2, -1))
     path, times = stop_path(state, lane_y, cfg, steer)
     poses, elapsed = _checked(path, times)
-    # The area at every integration pose, SUBSTEPS per interval: the swept boxes of those steps cost 13-30% more
-    # per benchmark lane-step (their trigonometry per pose), boxes over whole intervals (up to 7 m) turned 4 of
-    # 64 benchmark lane changes into fallbacks.
-    area_risk, inside = jax.vmap(lambda pose: problem.area.check(pose, ego_half, cov[:2, :2]))(path.reshape(-1, 3))
-    area_risk = jnp.concatenate([jnp.max(area_risk.reshape(path.shape[:2]), -1), jnp.zeros(1)])  # rest: none
+    # The area at every integration pose, SUBSTEPS per interval, where it has keep-out corners to cut; on the
+    # straight road (no keep-out polygons) at the checked poses, as before: each pose's trigonometry is a
+    # scalar call on a CPU, and 4x the poses made a benchmark plan 1.24x slower. Swept boxes of the steps cost
+    # more still; boxes over whole intervals (up to 7 m) turned 4 of 64 benchmark lane changes into fallbacks.
+    held = path if problem.area.capacity else poses[:-1, None]  # [n, S, 3]
+    area_risk, inside = jax.vmap(lambda pose: problem.area.check(pose, ego_half, cov[:2, :2]))(held.reshape(-1, 3))
+    area_risk = jnp.concatenate([jnp.max(area_risk.reshape(held.shape[:2]), -1), jnp.zeros(1)])  # rest: none
 
     def one(pose, dt):
         # Followers brake (and leaders with leader_decel); the others move on as predicted
