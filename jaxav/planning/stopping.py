@@ -148,7 +148,7 @@ def stop_poses(state: jax.Array, lane_y: jax.Array | None, cfg: PlannerConfig,
     the ``n`` ``stop_times``, integrated in ``SUBSTEPS`` equal steps between two of them
     (midpoint rule in speed and heading: the speed falls linearly, so a straight stop's
     distances are exact), then the rest pose ``REST_WAIT`` s later."""
-    return _checked(*stop_path(state, lane_y, cfg, steer))
+    return _checked(*stop_path(state, lane_y, cfg, steer, every=False))
 
 
 def _checked(substeps: jax.Array, times: jax.Array) -> tuple[jax.Array, jax.Array]:
@@ -158,9 +158,10 @@ def _checked(substeps: jax.Array, times: jax.Array) -> tuple[jax.Array, jax.Arra
 
 
 def stop_path(state: jax.Array, lane_y: jax.Array | None, cfg: PlannerConfig,
-              steer: jax.Array | None = None) -> tuple[jax.Array, jax.Array]:
+              steer: jax.Array | None = None, every: bool = True) -> tuple[jax.Array, jax.Array]:
     """Every integration pose ``[n, SUBSTEPS, 3]`` of the stop (``stop_poses``), the last
-    of each row at the row's time of ``stop_times`` ``[n]``."""
+    of each row at the row's time of ``stop_times`` ``[n]``; ``every=False``: the last
+    of each row only (``[n, 1, 3]``: a scan that keeps each step's pose is slower)."""
     times = stop_times(state[3], cfg)
 
     def step(s, h):
@@ -170,10 +171,11 @@ def stop_path(state: jax.Array, lane_y: jax.Array | None, cfg: PlannerConfig,
         yaw_mid = s[2] + 0.5 * yaw_rate * h
         nxt = jnp.stack([s[0] + v_mid * jnp.cos(yaw_mid) * h, s[1] + v_mid * jnp.sin(yaw_mid) * h,
                          wrap_angle(s[2] + yaw_rate * h), jnp.maximum(s[3] - cfg.stop_decel * h, 0.0)])
-        return nxt, nxt[:3]
+        return nxt, (nxt[:3] if every else None)
 
     def interval(s, h):
-        return jax.lax.scan(step, s, jnp.full(SUBSTEPS, h))
+        s, poses = jax.lax.scan(step, s, jnp.full(SUBSTEPS, h))
+        return s, (poses if every else s[None, :3])
 
     _, substeps = jax.lax.scan(interval, state, jnp.diff(times, prepend=0.0) / SUBSTEPS)
     return substeps, times
@@ -231,15 +233,14 @@ def stop_check(
     ahead = None if cfg.leader_decel is None else leaders(state[:3], at_node, ego_half, obs)
     ratio = prediction_lib.speed_ratio(prediction, time)  # [K] predicted over believed speed at the node
     speed = ratio * jnp.sqrt(jnp.sum(obs.velocity**2, -1))
-    path, times = stop_path(state, lane_y, cfg, steer)
+    path, times = stop_path(state, lane_y, cfg, steer, every=problem.area.capacity > 0)
     poses, elapsed = _checked(path, times)
     # The area at every integration pose, SUBSTEPS per interval, where it has keep-out corners to cut; on the
-    # straight road (no keep-out polygons) at the checked poses, as before: each pose's trigonometry is a
-    # scalar call on a CPU, and 4x the poses made a benchmark plan 1.24x slower. Swept boxes of the steps cost
-    # more still; boxes over whole intervals (up to 7 m) turned 4 of 64 benchmark lane changes into fallbacks.
-    held = path if problem.area.capacity else poses[:-1, None]  # [n, S, 3]
-    area_risk, inside = jax.vmap(lambda pose: problem.area.check(pose, ego_half, cov[:2, :2]))(held.reshape(-1, 3))
-    area_risk = jnp.concatenate([jnp.max(area_risk.reshape(held.shape[:2]), -1), jnp.zeros(1)])  # rest: none
+    # straight road (no keep-out polygons) at the checked poses, as before: the scan that keeps every pose made
+    # a benchmark plan 1.24x slower. Swept boxes of the steps cost more still (trigonometry per pose is a scalar
+    # call on a CPU); boxes over whole intervals (up to 7 m) turned 4 of 64 benchmark lane changes into fallbacks.
+    area_risk, inside = jax.vmap(lambda pose: problem.area.check(pose, ego_half, cov[:2, :2]))(path.reshape(-1, 3))
+    area_risk = jnp.concatenate([jnp.max(area_risk.reshape(path.shape[:2]), -1), jnp.zeros(1)])  # rest: none
 
     def one(pose, dt):
         # Followers brake (and leaders with leader_decel); the others move on as predicted
