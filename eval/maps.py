@@ -56,11 +56,14 @@ def path_violations(problem, path, between: int) -> tuple[jax.Array, jax.Array]:
     poses, mask = interpolated_poses(path.states, path.valid, between)
     half = problem.ego_half_extent
     inside = jax.vmap(lambda p: problem.area.check(p, half, jnp.zeros((2, 2)))[1])(poses)
-    boxes = problem.obstacles.boxes()
-    ego = jnp.concatenate([poses[:, :2], jnp.zeros((poses.shape[0], 1)), jnp.broadcast_to(2 * half, (poses.shape[0], 2)),
-                           jnp.ones((poses.shape[0], 1)), poses[:, 2:3]], -1)
-    overlap = jax.vmap(lambda e: jnp.any(jax.vmap(lambda b: bev_boxes_overlap(e, b))(boxes) & problem.obstacles.valid))(
-        ego)
+    boxes, n = problem.obstacles.boxes(), poses.shape[0]
+    ego = jnp.concatenate([poses[:, :2], jnp.zeros((n, 1)), jnp.broadcast_to(2 * half, (n, 2)), jnp.ones((n, 1)),
+                           poses[:, 2:3]], -1)
+
+    def hits(e):
+        return jnp.any(jax.vmap(lambda b: bev_boxes_overlap(e, b))(boxes) & problem.obstacles.valid)
+
+    overlap = jax.vmap(hits)(ego)
     return jnp.sum(mask & ~inside), jnp.sum(mask & overlap)
 
 

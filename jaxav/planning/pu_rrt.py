@@ -14,6 +14,7 @@ from typing import Callable
 import jax
 import jax.numpy as jnp
 
+from jaxav.datatypes import swept_box
 from jaxav.geometry import fast_atan2, points_in_boxes, wrap_angle
 from jaxav.planning import prediction as prediction_lib
 from jaxav.planning import risk as risk_lib
@@ -246,15 +247,19 @@ def check_path(path: Path, problem: Problem, cfg: PlannerConfig) -> tuple[jax.Ar
     obs = problem.obstacles
     keep, obstacle_cov = risk_lib.kept_obstacles(obs, cfg), risk_lib.obstacle_covariance(obs, cfg)
     prediction = prediction_lib.predict(obs, keep, cfg)
+    half = problem.ego_half_extent
     prev = jnp.concatenate([path.states[:1], path.states[:-1]])
 
-    def checks(state, cov, time, spent, before, stop):
-        return node_checks(state, cov, time, spent, problem, obstacle_cov, keep, cfg, prediction, stop, before)
+    def waypoint_risk(state, cov, time, before):
+        r = risk_lib.checks_with_prediction(state[:3], cov, time, half, obs, obstacle_cov, keep, cfg, prediction)[0]
+        if cfg.boundary_chance:
+            r = r + problem.area.check(*swept_box(before[:3], state[:3], half), cov[:2, :2])[0]
+        return r
 
-    r, _ = jax.vmap(lambda *a: checks(*a, stop=False))(path.states, path.covs, path.time, jnp.zeros_like(path.time),
-                                                        prev)
-    r = jnp.where(path.valid, r, 0.0)
-    _, ok = jax.vmap(lambda *a: checks(*a, stop=True))(path.states, path.covs, path.time, jnp.cumsum(r) - r, prev)
+    r = jnp.where(path.valid, jax.vmap(waypoint_risk)(path.states, path.covs, path.time, prev), 0.0)
+    _, ok = jax.vmap(lambda s, c, t, b, p: node_checks(s, c, t, b, problem, obstacle_cov, keep, cfg, prediction,
+                                                       prev=p))(path.states, path.covs, path.time, jnp.cumsum(r) - r,
+                                                                prev)
     return r, ok | ~path.valid
 
 

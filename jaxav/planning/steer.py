@@ -124,8 +124,9 @@ def node_checks(
     covariance ``cov [3, 3]``, ``time`` s after the root and ``spent`` risk summed on the
     path before it, reached from its parent's state ``prev [4]`` (``None``: the node
     alone): the whole step from ``prev`` inside the drivable area (``swept_box``; with
-    ``boundary_chance`` the area's crossing risk adds to ``risk``), the node free of the nominal boxes, within
-    the chance constraint (``risk.chance_ok``), and, with ``stop_check`` (and ``stop``:
+    ``boundary_chance`` the area's crossing risk adds to ``risk``), the node free of the
+    nominal boxes, within the chance constraint (``risk.chance_ok``), and, with
+    ``stop_check`` (and ``stop``:
     ``extend`` checks the stops itself, of the nodes that pass the rest only), able to
     stop safely (``can_stop``: one of its two stopping manoeuvres passes the same tests).
 

@@ -114,6 +114,33 @@ def test_lane_change_reaches_the_goal_with_every_waypoint_safe(plan, lane_change
     assert 0 < int(result.stats.live_steps) <= int(result.stats.lane_steps)
 
 
+def test_no_tree_edge_meets_an_obstacle_between_its_nodes(plan, lane_change):
+    """The obstacles are checked at each node's time only (docs/architecture.md, "Where the
+    ego may drive"): every edge of the lane-change tree, at ten poses between parent and
+    node (position and time linear), is free of every kept obstacle's nominal box moved
+    as the planner predicts it (geometry's SAT), so the 0.1 s node spacing hides no
+    collision on this scene."""
+    result = plan(jax.random.key(0), lane_change)
+    tree, n = result.tree, int(result.tree.num_nodes)
+    keep = risk.kept_obstacles(lane_change.obstacles, CFG)
+    predicted = prediction.predict(lane_change.obstacles, keep, CFG)
+    child = jnp.arange(1, n)
+    parent = tree.parent[child]
+    frac = jnp.linspace(0.0, 1.0, 11)[1:-1, None]  # [9, 1]: strictly between the two nodes
+    a, b = tree.state[parent], tree.state[child]  # [E, 4]
+    poses = a[None, :, :3] + frac[..., None] * (b[None, :, :3] - a[None, :, :3])  # [9, E, 3]
+    times = tree.time[parent][None] + frac * (tree.time[child] - tree.time[parent])[None]  # [9, E]
+    half = lane_change.ego_half_extent
+
+    def hit(pose, time):
+        ego = jnp.concatenate([pose[:2], jnp.zeros(1), 2 * half, jnp.ones(1), pose[2:3]])
+        boxes = lane_change.obstacles.boxes(prediction.cv_time(predicted, time))
+        return jnp.any(jax.vmap(lambda box: bev_boxes_overlap(ego, box))(boxes) & keep)
+
+    hits = jax.jit(jax.vmap(jax.vmap(hit)))(poses, times)
+    assert n > 1000 and not bool(jnp.any(hits))
+
+
 def test_same_key_same_path_and_another_key_another_tree(plan, lane_change):
     a, b = plan(jax.random.key(3), lane_change), plan(jax.random.key(3), lane_change)
     for x, y in zip(jax.tree.leaves(a.path), jax.tree.leaves(b.path)):
