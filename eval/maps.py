@@ -8,7 +8,8 @@ planner did not make itself: the ego's footprint at every waypoint and at
 ``--between`` poses interpolated between consecutive waypoints lies in the drivable
 area and overlaps no obstacle's nominal box (``DrivableArea.check``,
 ``geometry.bev_boxes_overlap``). Writes ``map.json`` and ``map.png`` (one plan's tree
-and path per planner, every trial's path beside it) to ``--out``.
+and path per planner, every trial's path beside it, the map's lanes dashed) to
+``--out``.
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ from jaxav import files
 from jaxav.config import ConfigError, apply_overrides, load_config
 from jaxav.geometry import bev_boxes_overlap, wrap_angle
 from jaxav.planning import PlannerConfig, PlanResult, ProblemError, make_batch_planner, validate_problem
-from jaxav.planning.map_file import MapError, load_scene
+from jaxav.planning.map_file import MapError, load_lanes, load_scene
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 DEFAULT_MAP = str(REPO / "configs" / "maps" / "l_crossing.json")
@@ -118,13 +119,15 @@ def format_table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def save_figure(path: pathlib.Path, drawn: list[tuple], names: list[str]) -> None:
-    from jaxav.planning.figures import plot_plan, plt
+def save_figure(path: pathlib.Path, drawn: list[tuple], names: list[str], lanes=None) -> None:
+    from jaxav.planning.figures import draw_lanes, plot_plan, plt
     from jaxav.sim.figures import save_figure as save
 
     fig, axes = plt.subplots(1, len(drawn), figsize=(6 * len(drawn), 6), squeeze=False)
     for ax, (problem, first, paths, cfg), name in zip(axes[0], drawn, names):
         plot_plan(ax, problem, first, cfg, title=f"{name}: trial 0 (tree, path) and all {len(paths)} trials' paths")
+        if lanes is not None:
+            draw_lanes(ax, lanes)
         for states in paths:
             ax.plot(states[:, 0], states[:, 1], color="tab:orange", lw=0.5, alpha=0.4, zorder=3)
     save(fig, path)
@@ -143,6 +146,10 @@ def main(argv: list[str]) -> int:
     args = parser.parse_args(argv)
     if args.trials < 1 or args.between < 0:
         parser.error(f"--trials={args.trials} must be positive and --between={args.between} not negative")
+    try:
+        lanes = load_lanes(args.map)
+    except MapError as e:
+        parser.error(str(e))
     out = files.output_dir(args.out, "--out")
     rows, drawn = [], []
     for planner in args.planners:
@@ -157,7 +164,7 @@ def main(argv: list[str]) -> int:
     record = {"map": args.map, "trials": args.trials, "between": args.between, "seed": args.seed,
               "device": str(jax.devices()[0]), "planners": rows}
     files.atomic_write(out / "map.json", (json.dumps(record, indent=2) + "\n").encode())
-    save_figure(out / "map.png", drawn, [r["planner"] for r in rows])
+    save_figure(out / "map.png", drawn, [r["planner"] for r in rows], lanes)
     table = format_table(rows)
     files.atomic_write(out / "map.md", (table + "\n").encode())
     print(table)

@@ -13,7 +13,7 @@ import numpy as np  # noqa: E402
 from matplotlib.collections import LineCollection  # noqa: E402
 from matplotlib.patches import Ellipse, Polygon  # noqa: E402
 
-from jaxav.datatypes import DrivableArea  # noqa: E402
+from jaxav.datatypes import DrivableArea, Lanes  # noqa: E402
 
 from jaxav.planning import risk as risk_lib  # noqa: E402
 from jaxav.planning.config import PlannerConfig  # noqa: E402
@@ -59,6 +59,18 @@ def draw_area(ax, area: DrivableArea) -> None:
     for vertices, edges in zip(np.asarray(area.vertices)[np.asarray(area.valid)],
                                np.asarray(area.edge_valid)[np.asarray(area.valid)]):
         ax.add_patch(Polygon(vertices[edges], closed=True, fc="0.72", ec="0.3", lw=1.0, zorder=1))
+
+
+def draw_lanes(ax, lanes: Lanes) -> None:
+    """Draws lane centre lines dashed, with an arrow at each lane's middle in its
+    driving direction."""
+    for points, arc, ok in zip(np.asarray(lanes.points), np.asarray(lanes.arc), np.asarray(lanes.valid)):
+        if not ok:
+            continue
+        ax.plot(points[:, 0], points[:, 1], color="0.55", ls=(0, (5, 4)), lw=0.8, zorder=1)
+        i = min(int(np.searchsorted(arc, 0.5 * arc[-1])), len(points) - 1)
+        start = points[max(i - 1, 0)]
+        ax.annotate("", xy=points[i], xytext=start, arrowprops={"arrowstyle": "->", "color": "0.55", "lw": 0.8})
 
 
 def plot_plan(ax, problem: Problem, result: PlanResult, cfg: PlannerConfig, ellipse_every: int = 5,

@@ -10,6 +10,7 @@ in any orientation, yaw in radians from +x)::
         "bounds": [x_min, y_min, x_max, y_max],
         "keep_out": [[[x, y], [x, y], [x, y], ...], ...]
       },
+      "lanes": [{"centre": [[x, y], [x, y], ...], "width": 3.5, "name": "free text"}, ...],
       "scene": {
         "ego": {"state": [x, y, yaw, speed], "length": 4.5, "width": 1.8},
         "goal": {"position": [x, y], "radius": 1.0},
@@ -20,7 +21,10 @@ in any orientation, yaw in radians from +x)::
 
 The drivable area is ``bounds`` less the union of the ``keep_out`` polygons, each
 convex, in either orientation (``jaxav.datatypes.DrivableArea``: an area that is not
-convex outside is cut into convex keep-out pieces). ``scene`` is optional; a scene
+convex outside is cut into convex keep-out pieces). ``lanes`` (optional) are the lane
+centre lines as polylines in driving direction (``jaxav.datatypes.Lanes``, Frenet
+coordinates; read by ``load_lanes`` and drawn, not yet planned on). ``scene`` is
+optional; a scene
 has no lanes (``Problem.road`` is None), so its stop check brakes with the wheel held
 or straight (``stopping.stop_control``).
 Every error is a ``MapError`` naming the file, the field and the value.
@@ -34,7 +38,7 @@ import pathlib
 import jax.numpy as jnp
 import numpy as np
 
-from jaxav.datatypes import AreaError, DrivableArea, belief_from_boxes
+from jaxav.datatypes import AreaError, DrivableArea, LaneError, Lanes, belief_from_boxes
 from jaxav.planning.config import PlannerConfig
 from jaxav.planning.types import Problem
 
@@ -50,6 +54,25 @@ def load_area(path: str | pathlib.Path, capacity: int | None = None, max_vertice
     ``max_vertices`` vertices, default: as many as the file has)."""
     path = pathlib.Path(path)
     return _area(_read(path), path, capacity, max_vertices)
+
+
+def load_lanes(path: str | pathlib.Path, capacity: int | None = None, max_points: int | None = None) -> Lanes | None:
+    """The lanes of the map file ``path`` (``None`` when it has none)."""
+    path = pathlib.Path(path)
+    doc = _read(path)
+    if "lanes" not in doc:
+        return None
+    lanes = _field(doc, "lanes", list, path)
+    for i, lane in enumerate(lanes):
+        if not isinstance(lane, dict):
+            raise MapError(f"{path}: lanes[{i}] = {lane!r} must be an object")
+        _field(lane, "centre", list, path, f"lanes[{i}].")
+        _positive(lane, "width", path, f"lanes[{i}].")
+    try:
+        return Lanes.from_polylines([lane["centre"] for lane in lanes], [lane["width"] for lane in lanes], capacity,
+                                    max_points)
+    except LaneError as err:
+        raise MapError(f"{path}: {err}") from None
 
 
 def load_scene(path: str | pathlib.Path, cfg: PlannerConfig, capacity: int | None = None) -> Problem:

@@ -14,9 +14,9 @@ import shapely
 from shapely.geometry import Polygon, box
 
 from jaxav.config import load_config
-from jaxav.datatypes import AreaError, DrivableArea, Road, swept_box
+from jaxav.datatypes import AreaError, DrivableArea, Lanes, Road, swept_box
 from jaxav.planning import PlanResult, make_batch_planner, stopping, validate_problem
-from jaxav.planning.map_file import MapError, load_area, load_scene
+from jaxav.planning.map_file import MapError, load_area, load_lanes, load_scene
 from jaxav.sim import dynamics
 
 REPO = pathlib.Path(__file__).resolve().parents[2]
@@ -214,3 +214,53 @@ def test_a_map_problem_has_no_lanes_for_the_closed_loop_stop():
     assert problem.road is None
     with pytest.raises(ValueError, match="road = None"):
         stopping.choose_stop_lane(problem.ego_state, problem.ego_cov, jnp.asarray(0.0), problem, cfg)
+
+
+def test_frenet_coordinates_match_shapely_and_invert():
+    """s and d of points around the crossing's lanes against shapely's ``project`` and
+    ``distance`` (the sign: left of the driving direction positive); a point ``pose_at``
+    puts at ``(s, d)`` comes back at most ``|d|`` from the line, near ``s``."""
+    from shapely.geometry import LineString, Point
+
+    lanes = load_lanes(L_CROSSING)
+    rng = np.random.default_rng(5)
+    points = rng.uniform([-40.0, 0.0], [7.0, 40.0], (300, 2))
+    s, d, heading = jax.vmap(lanes.frenet)(jnp.asarray(points, jnp.float32))
+    for lane in range(int(lanes.valid.sum())):
+        line = LineString(np.asarray(lanes.points[lane]))
+        for p, s_i, d_i, h_i in zip(points, s[:, lane], d[:, lane], heading[:, lane]):
+            along, dist = line.project(Point(p)), line.distance(Point(p))
+            np.testing.assert_allclose([float(s_i), abs(float(d_i))], [along, dist], atol=2e-3)
+            foot = np.asarray(line.interpolate(along).coords[0])
+            u = np.array([np.cos(h_i), np.sin(h_i)])
+            assert dist < 1e-3 or np.sign(float(d_i)) == np.sign(u[0] * (p - foot)[1] - u[1] * (p - foot)[0])
+    for lane in range(int(lanes.valid.sum())):
+        arc = rng.uniform(0.0, float(lanes.length[lane]), 200)
+        offset = rng.uniform(-1.0, 1.0, 200)
+        xy = jax.vmap(lambda a, o: lanes.pose_at(lane, a, o)[0])(jnp.asarray(arc), jnp.asarray(offset))
+        s_back, d_back, _ = jax.vmap(lanes.frenet)(xy)
+        assert (np.abs(np.asarray(d_back[:, lane])) <= np.abs(offset) + 1e-3).all()
+        np.testing.assert_allclose(s_back[:, lane], arc, atol=0.3)
+
+
+def test_the_straight_roads_lanes_are_its_lane_centres():
+    road = Road(lane_width=jnp.asarray(3.6), num_lanes=jnp.asarray(3, jnp.int32), x_min=jnp.asarray(-30.0),
+                x_max=jnp.asarray(90.0))
+    lanes = Lanes.from_road(road)
+    s, d, heading = lanes.frenet(jnp.array([12.0, 4.0]))
+    np.testing.assert_allclose(s, [42.0] * 3, atol=1e-4)
+    np.testing.assert_allclose(d, 4.0 - np.asarray(road.lane_center(jnp.arange(3))), atol=1e-5)
+    np.testing.assert_allclose(heading, 0.0)
+
+
+def test_bad_lanes_in_a_map_file_are_named(tmp_path):
+    doc = json.loads(L_CROSSING.read_text())
+    doc["lanes"][1]["centre"] = [[1.0, 2.0], [1.0, 2.0]]
+    path = tmp_path / "map.json"
+    path.write_text(json.dumps(doc))
+    with pytest.raises(MapError, match=r"lanes\[1\]\.centre = \[\[1.0, 2.0\], \[1.0, 2.0\]\] needs two distinct"):
+        load_lanes(path)
+    doc["lanes"][1]["width"] = 0
+    path.write_text(json.dumps(doc))
+    with pytest.raises(MapError, match=r"lanes\[1\]\.width = 0.0 must be positive"):
+        load_lanes(path)
