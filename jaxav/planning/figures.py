@@ -62,15 +62,15 @@ def draw_area(ax, area: DrivableArea) -> None:
 
 
 def draw_lanes(ax, lanes: Lanes) -> None:
-    """Draws lane centre lines dashed, with an arrow at each lane's middle in its
-    driving direction."""
-    for points, arc, ok in zip(np.asarray(lanes.points), np.asarray(lanes.arc), np.asarray(lanes.valid)):
-        if not ok:
-            continue
+    """Draws lane centre lines dashed, with an arrow at a third of each lane's length in
+    its driving direction."""
+    for lane in np.flatnonzero(np.asarray(lanes.valid)):
+        points = np.asarray(lanes.points[lane])
         ax.plot(points[:, 0], points[:, 1], color="0.55", ls=(0, (5, 4)), lw=0.8, zorder=1)
-        i = min(int(np.searchsorted(arc, 0.5 * arc[-1])), len(points) - 1)
-        start = points[max(i - 1, 0)]
-        ax.annotate("", xy=points[i], xytext=start, arrowprops={"arrowstyle": "->", "color": "0.55", "lw": 0.8})
+        xy, heading = (np.asarray(x) for x in lanes.pose_at(lane, lanes.length[lane] / 3.0, 0.0))
+        step = 1.5 * np.array([np.cos(heading), np.sin(heading)])
+        ax.annotate("", xy=xy + step, xytext=xy - step, arrowprops={"arrowstyle": "->", "color": "0.4", "lw": 1.0},
+                    zorder=2)
 
 
 def plot_plan(ax, problem: Problem, result: PlanResult, cfg: PlannerConfig, ellipse_every: int = 5,
