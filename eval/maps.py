@@ -50,10 +50,10 @@ def interpolated_poses(states: jax.Array, valid: jax.Array, between: int) -> tup
     return jnp.concatenate([xy, yaw[..., None]], -1).reshape(-1, 3), mask.reshape(-1)
 
 
-def path_violations(problem, path, between: int) -> tuple[jax.Array, jax.Array]:
-    """Counts ``[]`` of a path's waypoints and interpolated poses (``interpolated_poses``)
-    whose footprint leaves the drivable area, and of those overlapping a valid obstacle's
-    nominal box at time 0 (the map's obstacles are static)."""
+def path_violations(problem, path, between: int) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """Counts ``[]`` of a path's waypoints and interpolated poses (``interpolated_poses``):
+    those checked, those whose footprint leaves the drivable area, and those overlapping
+    a valid obstacle's nominal box at time 0 (the map's obstacles are static)."""
     poses, mask = interpolated_poses(path.states, path.valid, between)
     half = problem.ego_half_extent
     inside = jax.vmap(lambda p: problem.area.check(p, half, jnp.zeros((2, 2)))[1])(poses)
@@ -65,7 +65,7 @@ def path_violations(problem, path, between: int) -> tuple[jax.Array, jax.Array]:
         return jnp.any(jax.vmap(lambda b: bev_boxes_overlap(e, b))(boxes) & problem.obstacles.valid)
 
     overlap = jax.vmap(hits)(ego)
-    return jnp.sum(mask & ~inside), jnp.sum(mask & overlap)
+    return jnp.sum(mask), jnp.sum(mask & ~inside), jnp.sum(mask & overlap)
 
 
 def evaluate(map_path: str, cfg: PlannerConfig, trials: int, between: int, seed: int) -> tuple[dict, tuple]:
@@ -83,7 +83,7 @@ def evaluate(map_path: str, cfg: PlannerConfig, trials: int, between: int, seed:
     start = time.perf_counter()
     results = jax.block_until_ready(plan(keys, batch))
     seconds = time.perf_counter() - start
-    off_area, overlaps = jax.jit(jax.vmap(lambda p: path_violations(problem, p, between)))(results.path)
+    checked, off_area, overlaps = jax.jit(jax.vmap(lambda p: path_violations(problem, p, between)))(results.path)
     status = np.asarray(results.status)
     reached = status == PlanResult.REACHED
     length = np.asarray(results.path.length)
@@ -97,7 +97,7 @@ def evaluate(map_path: str, cfg: PlannerConfig, trials: int, between: int, seed:
         "nodes_mean": float(np.mean(np.asarray(results.tree.num_nodes))),
         "path_s_mean_reached": float(np.mean(duration[reached])) if reached.any() else None,
         "max_waypoint_risk": float(risk.max()),
-        "poses_checked": int(trials * cfg.max_path_len * (between + 1)),
+        "poses_checked": int(np.sum(checked)),
         "poses_off_area": int(np.sum(off_area)), "poses_overlapping_obstacles": int(np.sum(overlaps)),
     }
     first = jax.tree.map(lambda x: x[0], results)
@@ -107,14 +107,14 @@ def evaluate(map_path: str, cfg: PlannerConfig, trials: int, between: int, seed:
 
 def format_table(rows: list[dict]) -> str:
     head = ("| planner | reached (95% CI) | fallback | start infeasible | ms / plan | path s | max risk "
-            "| poses off area | poses on obstacles |")
-    lines = [head, "|" + "---|" * 9]
+            "| poses checked | off area | on obstacles |")
+    lines = [head, "|" + "---|" * 10]
     for r in rows:
         m = r["reached"]
         path_s = "-" if r["path_s_mean_reached"] is None else f"{r['path_s_mean_reached']:.1f}"
         lines.append(f"| {r['planner']} | {100 * m['value']:.0f}% ({100 * m['lo']:.0f}-{100 * m['hi']:.0f}) "
                      f"| {r['status']['fallback']} | {r['status']['start_infeasible']} | {r['plan_ms_mean']:.0f} "
-                     f"| {path_s} | {r['max_waypoint_risk']:.4f} | {r['poses_off_area']} "
+                     f"| {path_s} | {r['max_waypoint_risk']:.4f} | {r['poses_checked']} | {r['poses_off_area']} "
                      f"| {r['poses_overlapping_obstacles']} |")
     return "\n".join(lines)
 

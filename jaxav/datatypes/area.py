@@ -27,9 +27,8 @@ import numpy as np
 from flax import struct
 from jax.scipy.special import erf
 
-from jaxav.geometry import wrap_angle
-
 from jaxav.datatypes.road import Road
+from jaxav.geometry import wrap_angle
 
 _MIN_VARIANCE = 1e-12  # m^2, keeps the erf argument finite without any uncertainty
 _NO_SEPARATION = -1e9  # m, the margin of a padding edge: it never separates anything
