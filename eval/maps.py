@@ -26,8 +26,8 @@ import numpy as np
 from jaxav import files
 from jaxav.config import ConfigError, apply_overrides, load_config
 from jaxav.geometry import bev_boxes_overlap, wrap_angle
-from jaxav.planning import PlannerConfig, PlanResult, ProblemError, make_batch_planner, validate_problem
-from jaxav.planning.map_file import MapError, load_lanes, load_scene
+from jaxav.planning import (MapError, PlannerConfig, PlanResult, ProblemError, load_lanes, load_scene,
+                            make_batch_planner, validate_problem)
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 DEFAULT_MAP = str(REPO / "configs" / "maps" / "l_crossing.json")

@@ -3,20 +3,23 @@
 ``make_planner(cfg)(key, problem) -> PlanResult`` plans once (Alg. 1 and 3); jit it and
 vmap it, or use ``make_batch_planner(cfg, group_size)(keys, problems)`` for batches;
 ``make_replanner(cfg)(key, problem, previous_path) -> PlanResult`` is one cycle of the
-execution loop (Alg. 2). Problems hold arrays only (``Problem``, with ``jaxav.datatypes.ObstacleBelief`` and ``Road``);
-``problem_from_scenario`` builds one from a simulated scene and ``validate_problem``
-checks one on the host. Figures: ``jaxav.planning.figures`` (imports matplotlib).
+execution loop (Alg. 2). Problems hold arrays only (``Problem``, with
+``jaxav.datatypes.DrivableArea``, ``ObstacleBelief`` and ``Road``);
+``problem_from_scenario`` builds one from a simulated scene, ``load_scene`` from a map
+file (``map_file``), and ``validate_problem`` checks one on the host. Figures:
+``jaxav.planning.figures`` (imports matplotlib).
 """
 
 from jaxav.planning import prediction, risk, stopping
 from jaxav.planning.config import PlannerConfig
+from jaxav.planning.map_file import MapError, load_area, load_lanes, load_scene
 from jaxav.planning.problem import ProblemError, problem_from_scenario, problem_with_beliefs, validate_problem
 from jaxav.planning.pu_rrt import make_batch_planner, make_planner, make_replanner
 from jaxav.planning.tree import Tree
 from jaxav.planning.types import Path, PlanResult, PlanStats, Problem
 
 __all__ = [
-    "Path", "PlanResult", "PlanStats", "PlannerConfig", "Problem", "ProblemError", "Tree", "make_batch_planner",
-    "make_planner", "make_replanner", "prediction", "problem_from_scenario", "problem_with_beliefs", "risk", "stopping",
-    "validate_problem",
+    "MapError", "Path", "PlanResult", "PlanStats", "PlannerConfig", "Problem", "ProblemError", "Tree", "load_area",
+    "load_lanes", "load_scene", "make_batch_planner", "make_planner", "make_replanner", "prediction",
+    "problem_from_scenario", "problem_with_beliefs", "risk", "stopping", "validate_problem",
 ]
