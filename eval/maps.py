@@ -76,9 +76,8 @@ def evaluate(map_path: str, cfg: PlannerConfig, trials: int, between: int, seed:
     validate_problem(problem)
     batch = jax.tree.map(lambda x: jnp.broadcast_to(x, (trials,) + x.shape), problem)
     keys = jax.random.split(jax.random.key(seed), trials)
-    plan = jax.jit(make_batch_planner(cfg, 1))
     start = time.perf_counter()
-    jax.block_until_ready(plan(keys[:1], jax.tree.map(lambda x: x[:1], batch)))
+    plan = jax.jit(make_batch_planner(cfg, 1)).lower(keys, batch).compile()  # ahead of time: the timing is plans only
     compile_s = time.perf_counter() - start
     start = time.perf_counter()
     results = jax.block_until_ready(plan(keys, batch))
