@@ -6,7 +6,8 @@ point on the centre line, and ``d``, its signed distance from it (left positive,
 world's ``y`` convention along a lane drawn towards ``+x``); ``heading`` is the
 direction of that segment. ``pose_at(lane, s, d)`` is the inverse on the lane's
 segments. The straight road is ``Lanes.from_road``: one two-point line per lane along
-``+x``, where ``d = y - lane_centre_y`` and ``s = x - x_min``.
+``+x``, where ``d = y - lane_centre_y`` and ``s = x - x_min`` (jittable, a capacity of
+slots with the lane count as data).
 
 This is the lane geometry the world's traffic, the scenario sampler and the planner's
 stop manoeuvre are to follow on roads that are not straight (issue 15); today the map
@@ -38,15 +39,16 @@ class Lanes:
     valid: jax.Array  # [L] bool
 
     @classmethod
-    def from_road(cls, road: Road) -> "Lanes":
-        """The straight road's lanes: centre lines along ``+x`` from ``x_min`` to ``x_max``."""
-        n = int(road.num_lanes)
-        y = road.lane_center(jnp.arange(n))
+    def from_road(cls, road: Road, capacity: int) -> "Lanes":
+        """The straight road's lanes, ``capacity`` slots (at least ``road.num_lanes``;
+        the rest masked): centre lines along ``+x`` from ``x_min`` to ``x_max``.
+        Jittable: the lane count is data."""
+        y = road.lane_center(jnp.arange(capacity))
         x = jnp.stack([road.x_min, road.x_max])
-        points = jnp.stack([jnp.broadcast_to(x, (n, 2)), jnp.broadcast_to(y[:, None], (n, 2))], -1)
-        arc = jnp.broadcast_to(jnp.stack([0.0, road.x_max - road.x_min]), (n, 2))
+        points = jnp.stack([jnp.broadcast_to(x, (capacity, 2)), jnp.broadcast_to(y[:, None], (capacity, 2))], -1)
+        arc = jnp.broadcast_to(jnp.stack([0.0, road.x_max - road.x_min]), (capacity, 2))
         return cls(points=points.astype(jnp.float32), arc=arc.astype(jnp.float32),
-                   width=jnp.full(n, road.lane_width, jnp.float32), valid=jnp.ones(n, bool))
+                   width=jnp.full(capacity, road.lane_width, jnp.float32), valid=jnp.arange(capacity) < road.num_lanes)
 
     @classmethod
     def from_polylines(cls, polylines, widths, capacity: int | None = None, max_points: int | None = None,

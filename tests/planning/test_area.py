@@ -246,10 +246,11 @@ def test_frenet_coordinates_match_shapely_and_invert():
 def test_the_straight_roads_lanes_are_its_lane_centres():
     road = Road(lane_width=jnp.asarray(3.6), num_lanes=jnp.asarray(3, jnp.int32), x_min=jnp.asarray(-30.0),
                 x_max=jnp.asarray(90.0))
-    lanes = Lanes.from_road(road)
+    lanes = jax.jit(Lanes.from_road, static_argnums=1)(road, 4)
+    np.testing.assert_array_equal(lanes.valid, [True, True, True, False])
     s, d, heading = lanes.frenet(jnp.array([12.0, 4.0]))
-    np.testing.assert_allclose(s, [42.0] * 3, atol=1e-4)
-    np.testing.assert_allclose(d, 4.0 - np.asarray(road.lane_center(jnp.arange(3))), atol=1e-5)
+    np.testing.assert_allclose(s, [42.0] * 4, atol=1e-4)
+    np.testing.assert_allclose(d, 4.0 - np.asarray(road.lane_center(jnp.arange(4))), atol=1e-5)
     np.testing.assert_allclose(heading, 0.0)
 
 
