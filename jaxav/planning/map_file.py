@@ -140,6 +140,8 @@ def _read(path: pathlib.Path) -> dict:
 def _area(doc: dict, path: pathlib.Path, capacity: int | None = None, max_vertices: int | None = None):
     area = _field(doc, "area", dict, path)
     bounds = _numbers(area, "bounds", (4,), path, "area.")
+    if not (bounds[0] < bounds[2] and bounds[1] < bounds[3]):
+        raise MapError(f"{path}: area.bounds = {bounds} must have x_min < x_max and y_min < y_max")
     keep_out = _field(area, "keep_out", list, path, "area.") if "keep_out" in area else []
     try:
         return DrivableArea.from_polygons(bounds, keep_out, capacity, max_vertices, where="area.keep_out")
