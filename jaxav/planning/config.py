@@ -71,7 +71,8 @@ class PlannerConfig:
     min_existence: float = 0.0  # detections with a lower existence score are dropped
     boundary_chance: bool = False  # the drivable area's edges in the chance constraint with the ego's covariance
     # (DrivableArea.check); False: a hard test of the mean footprint, what the straight road always had (True turns
-    # 8 of the 64 benchmark lane changes into fallbacks: the pose model's 0.3 m lateral std 0.9 m from the edge)
+    # 8 of the 64 benchmark lane changes into fallbacks: the pose model's 0.3 m lateral std 0.9 m from the edge; in
+    # the loop no off-road episode but 57% arrivals against 70%, configs/eval/sweep_pu_rrt_boundary.py)
     chance_bound: str = "waypoint"  # "waypoint": risk_t < 1 - p_safe per node (Eq. 23); "path": the sum from the root
     prediction_accel_std: float = 0.25  # m/s^2; S_j(t) grows by its square t^4 / 4 along the heading (risk.py) ...
     prediction_horizon: float = 3.0  # s ... up to this time, then stays
