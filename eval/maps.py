@@ -32,8 +32,6 @@ from jaxav.planning import (MapError, PlannerConfig, PlanResult, ProblemError, l
 REPO = pathlib.Path(__file__).resolve().parents[1]
 DEFAULT_MAP = str(REPO / "configs" / "maps" / "l_crossing.json")
 DEFAULT_PLANNERS = [str(REPO / "configs" / "planner" / f"{name}.py") for name in ("pu_rrt", "cc_rrt")]
-STATUS_NAMES = {PlanResult.REACHED: "reached", PlanResult.FALLBACK: "fallback",
-                PlanResult.START_INFEASIBLE: "start_infeasible", PlanResult.INVALID_INPUT: "invalid_input"}
 
 
 def interpolated_poses(states: jax.Array, valid: jax.Array, between: int) -> tuple[jax.Array, jax.Array]:
@@ -91,7 +89,7 @@ def evaluate(map_path: str, cfg: PlannerConfig, trials: int, between: int, seed:
     summary = {
         "planner": cfg.name, "trials": trials,
         "reached": proportion(reached),
-        "status": {name: int(np.sum(status == code)) for code, name in STATUS_NAMES.items()},
+        "status": {name: int(np.sum(status == code)) for code, name in PlanResult.STATUS_NAMES.items()},
         "plan_ms_mean": 1e3 * seconds / trials, "compile_s": compile_s,
         "nodes_mean": float(np.mean(np.asarray(results.tree.num_nodes))),
         "path_s_mean_reached": float(np.mean(duration[reached])) if reached.any() else None,

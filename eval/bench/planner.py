@@ -68,8 +68,7 @@ def _summary(results: PlanResult) -> dict:
     lane, live = int(np.sum(stats.lane_steps)), int(np.sum(stats.live_steps))
     return {
         "reached_fraction": float(np.mean(status == PlanResult.REACHED)),
-        "status_counts": {name: int(np.sum(status == code)) for name, code in
-                          (("reached", 0), ("fallback", 1), ("start_infeasible", 2), ("invalid_input", 3))},
+        "status_counts": {name: int(np.sum(status == code)) for code, name in PlanResult.STATUS_NAMES.items()},
         "mean_iterations": float(np.mean(stats.iterations)),
         "mean_nodes": float(np.mean(results.tree.num_nodes)),
         "mean_waypoints": float(np.mean(results.path.valid.sum(-1))),

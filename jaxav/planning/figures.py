@@ -20,10 +20,6 @@ from jaxav.planning.config import PlannerConfig  # noqa: E402
 from jaxav.planning.types import PlanResult, Problem  # noqa: E402
 from jaxav.sim.figures import draw_boxes  # noqa: E402
 
-_STATUS = {PlanResult.REACHED: "reached", PlanResult.FALLBACK: "fallback",
-           PlanResult.START_INFEASIBLE: "start infeasible", PlanResult.INVALID_INPUT: "invalid input"}
-
-
 def uncertainty_ellipse(centre, cov, n_std, **kw) -> Ellipse:
     """The ``n_std`` ellipse of a 2x2 covariance."""
     values, vectors = np.linalg.eigh(np.asarray(cov, float))
@@ -124,7 +120,7 @@ def plot_plan(ax, problem: Problem, result: PlanResult, cfg: PlannerConfig, elli
     ax.set_aspect("equal")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
-    status = _STATUS[int(result.status)]
+    status = PlanResult.STATUS_NAMES[int(result.status)].replace("_", " ")
     ax.set_title(title or f"{cfg.name}: {status}, {n} nodes, {len(states)} waypoints, "
                           f"max risk {float(np.max(np.asarray(path.risk)[valid], initial=0.0)):.4f}", fontsize=9)
     ax.legend(loc="upper left", fontsize=7, ncol=3)

@@ -75,8 +75,10 @@ class PlanResult:
 
     REACHED: ClassVar[int] = 0  # the path ends inside the goal region
     FALLBACK: ClassVar[int] = 1  # no path reached the goal; the path ends at the best node
-    START_INFEASIBLE: ClassVar[int] = 2  # the start violates road, collision or chance constraint
-    INVALID_INPUT: ClassVar[int] = 3  # non-finite input or goal outside the road; empty path
+    START_INFEASIBLE: ClassVar[int] = 2  # the start violates drivable area, collision or chance constraint
+    INVALID_INPUT: ClassVar[int] = 3  # non-finite input or goal outside the drivable area; empty path
+    STATUS_NAMES: ClassVar[dict[int, str]] = {REACHED: "reached", FALLBACK: "fallback",
+                                              START_INFEASIBLE: "start_infeasible", INVALID_INPUT: "invalid_input"}
 
     path: Path
     status: jax.Array  # [] int32, one of the constants above
