@@ -2,7 +2,6 @@
 against Monte Carlo, the swept box against dense poses of the step, map files and the
 L-shaped crossing planned on."""
 
-import dataclasses
 import json
 import pathlib
 
@@ -85,7 +84,7 @@ def test_crossing_risk_bounds_the_monte_carlo_probability(crossing, pose, near):
     cov = np.array([[0.16, 0.05], [0.05, 0.25]])
     risk = float(crossing.check(jnp.asarray(pose), jnp.asarray(HALF), jnp.asarray(cov))[0])
     offsets = np.random.default_rng(2).multivariate_normal(np.zeros(2), cov, 20000)
-    oracle = shapely.prepared.prep(shapely_area(crossing)) if hasattr(shapely, "prepared") else shapely_area(crossing)
+    oracle = shapely_area(crossing)
     base = footprint(np.array(pose))
     outside = np.mean([not oracle.covers(shapely.affinity.translate(base, dx, dy)) for dx, dy in offsets])
     err = 3.0 * np.sqrt(max(outside * (1 - outside), 1e-4) / len(offsets))
@@ -124,11 +123,10 @@ def test_swept_box_holds_every_pose_of_the_step():
 
 
 def test_held_steer_is_the_steering_of_the_step():
-    params = dynamics.VehicleParams()
+    cfg = load_config(REPO / "configs" / "planner" / "pu_rrt.py")
+    state = jnp.array([1.0, 2.0, 0.7, 6.0])
     for steer in (-0.4, -0.05, 0.0, 0.3):
-        state = jnp.array([1.0, 2.0, 0.7, 6.0])
-        nxt = dynamics.step(state, jnp.array([0.5, steer]), 0.1, params)
-        cfg = load_config(REPO / "configs" / "planner" / "pu_rrt.py")
+        nxt = dynamics.step(state, jnp.array([0.5, steer]), cfg.dt, cfg.vehicle)
         assert abs(float(stopping.held_steer(state, nxt, cfg)) - steer) < 1e-4
 
 
@@ -209,7 +207,7 @@ def test_l_crossing_plans_reach_the_goal_and_stay_in_the_area(crossing):
 
 
 def test_a_map_problem_has_no_lanes_for_the_closed_loop_stop():
-    cfg = dataclasses.replace(load_config(REPO / "configs" / "planner" / "pu_rrt.py"))
+    cfg = load_config(REPO / "configs" / "planner" / "pu_rrt.py")
     problem = load_scene(L_CROSSING, cfg)
     assert problem.road is None
     with pytest.raises(ValueError, match="road = None"):
