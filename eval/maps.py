@@ -117,7 +117,8 @@ def format_table(rows: list[dict]) -> str:
 
 
 def save_figure(path: pathlib.Path, drawn: list[tuple], names: list[str], lanes=None) -> None:
-    from jaxav.planning.figures import draw_lanes, plot_plan, plt
+    from jaxav.planning.figures import plot_plan, plt
+    from jaxav.sim.figures import draw_lanes
     from jaxav.sim.figures import save_figure as save
 
     fig, axes = plt.subplots(1, len(drawn), figsize=(6 * len(drawn), 6), squeeze=False)

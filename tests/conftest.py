@@ -86,9 +86,9 @@ def scene_with():
         n = len(vehicle_boxes)
         boxes = v.boxes.at[:n].set(jnp.asarray(vehicle_boxes, jnp.float32).reshape(n, 7)) if n else v.boxes
         speed = v.speed.at[:n].set(jnp.asarray(speeds, jnp.float32)) if n else v.speed
-        lane_y = v.lane_y.at[:n].set(boxes[:n, 1]) if n else v.lane_y
+        lane = jax.vmap(base.lanes.nearest)(boxes[:, :2])[0]
         vehicles = v.replace(boxes=boxes, valid=jnp.arange(v.valid.shape[0]) < n, speed=speed, desired_speed=speed,
-                             lane_y=lane_y, stopped=jnp.zeros_like(v.stopped))
+                             lane=lane, stopped=jnp.zeros_like(v.stopped))
         return base.replace(vehicles=vehicles, ego_state=jnp.asarray(ego, jnp.float32))
 
     return make

@@ -100,7 +100,7 @@ PROBLEM_FIELDS = [
     ("risk_bound", ()), ("obstacles.centre", (6, 2)), ("obstacles.half_extent", (6, 2)), ("obstacles.yaw", (6,)),
     ("obstacles.velocity", (6, 2)), ("obstacles.position_cov", (6, 2, 2)), ("obstacles.extent_std", (6, 2)),
     ("obstacles.existence", (6,)), ("obstacles.entropy", (6,)), ("obstacles.mutual_info", (6,)),
-    ("obstacles.age", (6,)), ("road.lane_width", ()), ("road.x_min", ()), ("road.x_max", ()),
+    ("obstacles.age", (6,)), ("lanes.width", (4,)), ("lanes.points", (4, 2, 2)), ("area.bounds", (4,)),
 ]
 
 

@@ -52,7 +52,7 @@ def replay(cfg: rollout.ClosedLoopConfig, perceive: rollout.Perceive, key: jax.A
 
     def move(vehicles, ego_state):  # env.step's traffic update from the executed ego state
         box = scenario.replace(ego_state=ego_state).ego_box
-        nxt = traffic.step(vehicles, box, ego_state[3], cfg.env.dt, cfg.env.scenario.traffic)
+        nxt = traffic.step(vehicles, box, ego_state[3], scenario.lanes, cfg.env.dt, cfg.env.scenario.traffic)
         return nxt, nxt.boxes
 
     _, boxes = jax.lax.scan(move, scenario.vehicles, ego[:-1])

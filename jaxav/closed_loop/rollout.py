@@ -51,7 +51,7 @@ from jaxav import files, geometry, multihost
 from jaxav.closed_loop import events
 from jaxav.closed_loop.perceive import PerceptionConfig, remember
 from jaxav.config import check_fields
-from jaxav.datatypes import ObstacleBelief, Road
+from jaxav.datatypes import Lanes, ObstacleBelief
 from jaxav.planning import risk as risk_lib
 from jaxav.planning.config import PlannerConfig
 from jaxav.planning.prediction import predict
@@ -175,7 +175,7 @@ def load_episodes(path: str | os.PathLike) -> tuple[Episodes, dict[str, float]]:
 
 
 def track(ego: jax.Array, path: Path, step: jax.Array, stop_at_end: jax.Array, prev_errors: jax.Array,
-          stop_lane: jax.Array, cfg: ClosedLoopConfig) -> tuple[jax.Array, jax.Array]:
+          stop_lane: jax.Array, lanes: Lanes, cfg: ClosedLoopConfig) -> tuple[jax.Array, jax.Array]:
     """The tracking controller: control ``[2]`` and tracking errors ``[2]`` that follow
     the reference ``path`` from the true state ``ego [4]`` at ``step`` steps of ``dt``
     since the path was planned (its waypoint ``step`` is where the plan has the ego now:
@@ -195,7 +195,7 @@ def track(ego: jax.Array, path: Path, step: jax.Array, stop_at_end: jax.Array, p
     speed, capped so that the ego comes to rest at the path's end with a deceleration
     of ``stopping_decel``. Without a path, and from the path's last waypoint on (in
     time), it drives the planner's stopping manoeuvre (``stopping.stop_control``:
-    braking towards the centre line ``y = stop_lane``, held until the next plan, at
+    braking towards lane ``stop_lane`` of ``lanes``, held until the next plan, at
     ``stop_decel``; ``stopping.choose_stop_lane`` picks it), the one every node of a
     ``stop_check`` planner's tree was checked to be able to execute safely (at the
     planner's own, gentler ``stop_decel``). ``prev_errors`` are the errors of the
@@ -221,7 +221,7 @@ def track(ego: jax.Array, path: Path, step: jax.Array, stop_at_end: jax.Array, p
     v_capped = jnp.minimum(path.states[jnp.minimum(nearest + 1, last), 3], jnp.sqrt(2.0 * cfg.stopping_decel * ahead))
     accel = jnp.where(stop_at_end, p.speed_gain * (v_capped - ego[3]), accel)
     control = dynamics.clip_control(jnp.stack([accel, steer]), p.vehicle)
-    stop = stop_control(ego, stop_lane, p, cfg.stop_decel)
+    stop = stop_control(ego, lanes, stop_lane, p, cfg.stop_decel)
     following = (path.length > 0) & jnp.where(stop_at_end, nearest < last, step < last)
     return jnp.where(following, control, stop), errors
 
@@ -248,13 +248,15 @@ def contact_of(state: env.EnvState, belief: ObstacleBelief, time: jax.Array, rad
     return jnp.stack([rel[0], rel[1], sc.vehicles.speed[hit]]), perceived
 
 
-def in_one_lane(ego: jax.Array, size: jax.Array, road: Road) -> tuple[jax.Array, jax.Array]:
+def in_one_lane(ego: jax.Array, size: jax.Array, lanes: Lanes) -> tuple[jax.Array, jax.Array]:
     """``(inside [T], lane [T])`` of ego states ``[T, 4]`` with size ``[3]``: whether the
-    box lies within one lane (up to ``LANE_TOLERANCE``), and the lane of its centre."""
-    lane = jnp.clip(jnp.floor(ego[:, 1] / road.lane_width), 0, road.num_lanes - 1)
-    reach = 0.5 * (jnp.abs(jnp.sin(ego[:, 2])) * size[0] + jnp.abs(jnp.cos(ego[:, 2])) * size[1])
-    low, high = lane * road.lane_width - LANE_TOLERANCE, (lane + 1) * road.lane_width + LANE_TOLERANCE
-    return (ego[:, 1] - reach >= low) & (ego[:, 1] + reach <= high), lane
+    box lies within one lane (its reach across the lane, at its yaw to the lane, within
+    half the lane's width of the centre line, up to ``LANE_TOLERANCE``), and the lane
+    whose centre line is nearest its centre (``Lanes.nearest``)."""
+    lane, _, d, heading = jax.vmap(lanes.nearest)(ego[:, :2])
+    rel = ego[:, 2] - heading
+    reach = 0.5 * (jnp.abs(jnp.sin(rel)) * size[0] + jnp.abs(jnp.cos(rel)) * size[1])
+    return jnp.abs(d) + reach <= 0.5 * lanes.width[lane] + LANE_TOLERANCE, lane
 
 
 def fault_of(final: env.EnvState, ego: jax.Array, savable: jax.Array, dt: float) -> jax.Array:
@@ -271,7 +273,7 @@ def fault_of(final: env.EnvState, ego: jax.Array, savable: jax.Array, dt: float)
     window = round(KEPT_LANE_S / dt)
     index = jnp.arange(ego.shape[0])
     recent = (index <= final.step) & (index >= final.step - window)
-    inside, lane = in_one_lane(ego, sc.ego_size, sc.road)
+    inside, lane = in_one_lane(ego, sc.ego_size, sc.lanes)
     now = jnp.minimum(final.step, ego.shape[0] - 1)
     kept = jnp.all(jnp.where(recent, inside & (lane == lane[now]), True))
     stopped = (sc.ego_state[3] < STOPPED_SPEED) & inside[now]
@@ -317,7 +319,7 @@ def cycle_problem(scenario: Scenario, belief: ObstacleBelief, risk_bound: jax.Ar
 
 
 def stop_lane_of(problem: Problem, path: Path, cfg: ClosedLoopConfig) -> jax.Array:
-    """``[]`` m: the centre line the stopping manoeuvre of a cycle returns to
+    """``[]`` int32: the lane (of ``problem.lanes``) the stopping manoeuvre of a cycle returns to
     (``stopping.choose_stop_lane``), from where the stop would start: the last waypoint
     of ``path`` (its state, covariance and time), or the ego now without a path; judged
     at the braking the closed loop drives too (``cfg.stop_decel``) where neither stop
@@ -352,7 +354,8 @@ def make_episode(cfg: ClosedLoopConfig, perceive: Perceive) -> Callable[[jax.Arr
 
         def one(carry, k):
             state, errors = carry
-            control, errors = track(state.scenario.ego_state, path, since + k, stop_at_end, errors, stop_lane, cfg)
+            control, errors = track(state.scenario.ego_state, path, since + k, stop_at_end, errors, stop_lane,
+                                    state.scenario.lanes, cfg)
             nxt = env.step(state, control, cfg.env)
             ego = nxt.scenario.ego_state
             cov = jnp.where(path.length > 0, path.covs[path.nearest(ego[:2])],
@@ -361,7 +364,8 @@ def make_episode(cfg: ClosedLoopConfig, perceive: Perceive) -> Callable[[jax.Arr
             row = (ego, ~state.done, jnp.where(state.done, 0.0, r), nxt.clearance)
             return (nxt, errors), row
 
-        own = track(state.scenario.ego_state, path, since, stop_at_end, jnp.zeros(2), stop_lane, cfg)[1]
+        own = track(state.scenario.ego_state, path, since, stop_at_end, jnp.zeros(2), stop_lane, state.scenario.lanes,
+                    cfg)[1]
         errors = jnp.where(new_plan, own, errors)  # a new plan starts without a D kick; a kept one keeps its D term
         (state, errors), rows = jax.lax.scan(one, (state, errors), jnp.arange(steps))
         return state, rows, errors
@@ -418,7 +422,7 @@ def make_episode(cfg: ClosedLoopConfig, perceive: Perceive) -> Callable[[jax.Arr
         k_noise, keys = episode_keys(key, cfg)
         start = env.init(scenario, k_noise, cfg.env)
         first = (start, Path.empty(cfg.planner.max_path_len), jnp.asarray(cfg.replan_every, jnp.int32),
-                 no_belief(scenario), no_belief(scenario), jnp.asarray(0.0, jnp.float32), jnp.asarray(False),
+                 no_belief(scenario), no_belief(scenario), jnp.asarray(0, jnp.int32), jnp.asarray(False),
                  jnp.zeros(2))
         (final, *_), (rows, info, beliefs) = jax.lax.scan(lambda carry, k: cycle(carry, k, risk_bound), first, keys)
         ego, executed, risk, gap = (x.reshape((-1,) + x.shape[2:]) for x in rows)

@@ -81,18 +81,31 @@ class DrivableArea:
         if len(polygons) > k or any(len(p) > v for p in polygons):
             raise AreaError(f"{where}: {len(polygons)} polygons of up to {max(len(p) for p in polygons)} vertices "
                             f"exceed the capacity of {k} polygons of {v} vertices")
-        vertices, normals = np.zeros((k, v, 2)), np.zeros((k, v, 2))
-        offsets, edge_valid, valid = np.zeros((k, v)), np.zeros((k, v), bool), np.zeros(k, bool)
+        vertices, valid = np.zeros((k, v, 2)), np.zeros(k, bool)
         for i, p in enumerate(polygons):
-            n = len(p)
-            vertices[i, :n], vertices[i, n:] = p, p[-1]
-            edge = np.roll(p, -1, 0) - p
-            outward = np.stack([edge[:, 1], -edge[:, 0]], -1) / np.linalg.norm(edge, axis=-1, keepdims=True)
-            normals[i, :n], offsets[i, :n] = outward, np.sum(outward * p, -1)
-            edge_valid[i, :n], valid[i] = True, True
-        f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
-        return cls(bounds=f32(bounds), vertices=f32(vertices), normals=f32(normals), offsets=f32(offsets),
-                   edge_valid=jnp.asarray(edge_valid), valid=jnp.asarray(valid))
+            vertices[i, :len(p)], vertices[i, len(p):], valid[i] = p, p[-1], True
+        return cls.from_convex(jnp.asarray(bounds, jnp.float32), jnp.asarray(vertices, jnp.float32),
+                               jnp.asarray(valid))
+
+    @classmethod
+    def from_convex(cls, bounds: jax.Array, vertices: jax.Array, valid: jax.Array) -> "DrivableArea":
+        """The area of ``bounds [4]`` less the polygons ``vertices [K, V, 2]`` (``valid [K]``),
+        each convex (either orientation), a shorter one repeating a vertex (its
+        zero-length edges are masked). Jittable and vmappable: the caller guarantees
+        convexity, as the road builders of ``jaxav.sim.roads`` do by construction
+        (``from_polygons`` checks it on the host)."""
+        nxt = jnp.roll(vertices, -1, -2)
+        edge = nxt - vertices
+        length = jnp.sqrt(jnp.sum(edge**2, -1))
+        edge_valid = (length > 1e-4) & valid[..., None]  # shorter edges are rounding, their normals noise
+        turn = jnp.sum(vertices[..., 0] * nxt[..., 1] - vertices[..., 1] * nxt[..., 0], -1)  # twice the signed area
+        ccw = jnp.where(turn >= 0.0, 1.0, -1.0)[..., None, None]
+        outward = ccw * jnp.stack([edge[..., 1], -edge[..., 0]], -1) / jnp.where(edge_valid, length, 1.0)[..., None]
+        normals = jnp.where(edge_valid[..., None], outward, 0.0)
+        offsets = jnp.where(edge_valid, jnp.sum(normals * vertices, -1), 0.0)
+        return cls(bounds=bounds.astype(jnp.float32), vertices=vertices.astype(jnp.float32),
+                   normals=normals.astype(jnp.float32), offsets=offsets.astype(jnp.float32), edge_valid=edge_valid,
+                   valid=valid)
 
     @property
     def capacity(self) -> int:
@@ -108,6 +121,11 @@ class DrivableArea:
         depth = x * self.normals[..., 0] + y * self.normals[..., 1] - self.offsets  # < 0 inside the edge's half-plane
         strictly_in = jnp.all((depth < 0.0) | ~self.edge_valid, -1) & self.valid  # [..., K]
         return inside & ~jnp.any(strictly_in, -1)
+
+    def contains(self, pose: jax.Array, half_extent: jax.Array) -> jax.Array:
+        """``[]`` bool: the rectangle of half-extents ``half_extent [2]`` at ``pose [3]``
+        lies in the area (``check``'s exact test; touching the boundary counts as inside)."""
+        return self.check(pose, half_extent, jnp.zeros((2, 2), jnp.float32))[1]
 
     def check(self, pose: jax.Array, half_extent: jax.Array, position_cov: jax.Array) -> tuple[jax.Array, jax.Array]:
         """Risk ``[]`` and containment ``[]`` bool of the ego rectangle of half-extents

@@ -9,9 +9,9 @@ segments. The straight road is ``Lanes.from_road``: one two-point line per lane 
 ``+x``, where ``d = y - lane_centre_y`` and ``s = x - x_min`` (jittable, a capacity of
 slots with the lane count as data).
 
-This is the lane geometry the world's traffic, the scenario sampler and the planner's
-stop manoeuvre are to follow on roads that are not straight (issue 15); today the map
-file (``jaxav.planning.map_file``) reads it and the figures draw it.
+The world's traffic keeps its lane and finds its leader in these coordinates
+(``jaxav.sim.traffic``), the scenario sampler places vehicles by them, and the planner's
+stop manoeuvre steers back to a lane's centre line with them.
 """
 
 from __future__ import annotations
@@ -87,37 +87,64 @@ class Lanes:
         return self.arc[..., -1]
 
     def frenet(self, xy: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
-        """``s [L]``, ``d [L]`` and ``heading [L]`` of the point ``xy [2]`` on every lane:
-        the arc length of its nearest point on the centre line (clamped to the line's
-        ends), the distance from that point signed by the side (left positive: the
-        cross product of the segment's direction with the offset), and the segment's
-        direction."""
-        a, b = self.points[:, :-1], self.points[:, 1:]  # [L, P - 1, 2]
-        seg = b - a
-        length2 = jnp.sum(seg**2, -1)
-        t = jnp.clip(jnp.sum((xy - a) * seg, -1) / jnp.maximum(length2, 1e-12), 0.0, 1.0)
-        dist2 = jnp.where(length2 > 1e-12, jnp.sum((xy - a - t[..., None] * seg) ** 2, -1), jnp.inf)
-        best = jnp.argmin(dist2, -1)[:, None]  # [L, 1]: the nearest segment of each lane
+        """``s [L]``, ``d [L]`` and ``heading [L]`` of the point ``xy [2]`` on every lane
+        (``_frenet`` on each)."""
+        return jax.vmap(_frenet, (0, 0, None))(self.points, self.arc, xy)
 
-        def take(x):  # [L, P - 1] -> [L]: the nearest segment's value
-            return jnp.take_along_axis(x, best, 1)[:, 0]
+    def frenet_on(self, lane: jax.Array, xy: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+        """``s []``, ``d []`` and ``heading []`` of the point ``xy [2]`` on lane ``lane`` alone."""
+        return _frenet(self.points[lane], self.arc[lane], xy)
 
-        t, dx, dy, ax, ay = take(t), take(seg[..., 0]), take(seg[..., 1]), take(a[..., 0]), take(a[..., 1])
-        norm = jnp.sqrt(jnp.maximum(dx * dx + dy * dy, 1e-24))
-        ux, uy = dx / norm, dy / norm
-        s = take(self.arc[:, :-1]) + t * norm
-        rx, ry = xy[0] - ax - t * dx, xy[1] - ay - t * dy  # from the nearest point (a vertex, past a segment's end)
-        side = jnp.where(ux * ry - uy * rx >= 0.0, 1.0, -1.0)
-        return s, side * jnp.sqrt(rx * rx + ry * ry), jnp.arctan2(uy, ux)
+    def nearest(self, xy: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
+        """``lane []`` int32, ``s``, ``d`` and ``heading`` (``[]`` each): the valid lane whose
+        centre line is nearest the point ``xy [2]`` and its Frenet coordinates."""
+        s, d, heading = self.frenet(xy)
+        lane = jnp.argmin(jnp.where(self.valid, jnp.abs(d), jnp.inf)).astype(jnp.int32)
+        return lane, s[lane], d[lane], heading[lane]
 
     def pose_at(self, lane: jax.Array, s: jax.Array, d: jax.Array) -> tuple[jax.Array, jax.Array]:
-        """``xy [2]`` and ``heading []`` of the point at arc length ``s`` (clamped to the
-        lane) and offset ``d`` (left positive) on lane ``lane``."""
+        """``xy [2]`` and ``heading []`` of the point at arc length ``s`` and offset ``d``
+        (left positive) on lane ``lane``; before its start and past its end the lane goes
+        on straight along its first and last segment."""
         arc, points = self.arc[lane], self.points[lane]
-        s = jnp.clip(s, 0.0, arc[-1])
         last = jnp.maximum(jnp.searchsorted(arc, arc[-1], side="left") - 1, 0)  # the last segment before padding
         i = jnp.clip(jnp.searchsorted(arc, s, side="right") - 1, 0, last)
         seg, span = points[i + 1] - points[i], arc[i + 1] - arc[i]
         u = seg / jnp.maximum(span, 1e-12)
         xy = points[i] + (s - arc[i]) * u + d * jnp.stack([-u[1], u[0]])
         return xy, jnp.arctan2(u[1], u[0])
+
+
+def lane_direction(points: jax.Array, arc: jax.Array, xy: jax.Array
+                   ) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
+    """``s``, ``d`` and the unit direction ``ux, uy`` (``[]`` each) of ``xy [2]`` on one lane
+    ``points [P, 2]``, ``arc [P]``: the arc length of its nearest point on the centre line,
+    the distance from that point signed by the side (left positive: the cross product of
+    the segment's direction with the offset), and the segment's direction. Before the
+    first point and past the last the line goes on straight (``s`` below 0 or above the
+    length, ``d`` the offset from that extension), as ``pose_at`` has it. (No arctangent:
+    the planner's stop steers with it in its inner loop.)"""
+    a, b = points[:-1], points[1:]  # [P - 1, 2]
+    seg = b - a
+    length2 = jnp.sum(seg**2, -1)
+    real = length2 > 1e-12
+    t_free = jnp.sum((xy - a) * seg, -1) / jnp.maximum(length2, 1e-12)
+    inner = jnp.clip(t_free, 0.0, 1.0)
+    dist2 = jnp.where(real, jnp.sum((xy - a - inner[..., None] * seg) ** 2, -1), jnp.inf)
+    best = jnp.argmin(dist2)  # the nearest segment
+    last = jnp.maximum(jnp.sum(real) - 1, 0)  # the last segment before the padding
+    # The first segment extends backwards, the last onwards.
+    t = jnp.clip(t_free[best], jnp.where(best == 0, -jnp.inf, 0.0), jnp.where(best == last, jnp.inf, 1.0))
+    dx, dy, ax, ay = seg[best, 0], seg[best, 1], a[best, 0], a[best, 1]
+    norm = jnp.sqrt(jnp.maximum(dx * dx + dy * dy, 1e-24))
+    ux, uy = dx / norm, dy / norm
+    s = arc[best] + t * norm
+    rx, ry = xy[0] - ax - t * dx, xy[1] - ay - t * dy  # from the nearest point (a vertex, past a segment's end)
+    side = jnp.where(ux * ry - uy * rx >= 0.0, 1.0, -1.0)
+    return s, side * jnp.sqrt(rx * rx + ry * ry), ux, uy
+
+
+def _frenet(points: jax.Array, arc: jax.Array, xy: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """``s``, ``d`` and ``heading`` of ``xy [2]`` on one lane (``lane_direction``)."""
+    s, d, ux, uy = lane_direction(points, arc, xy)
+    return s, d, jnp.arctan2(uy, ux)

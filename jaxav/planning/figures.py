@@ -11,14 +11,13 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.collections import LineCollection  # noqa: E402
-from matplotlib.patches import Ellipse, Polygon  # noqa: E402
+from matplotlib.patches import Ellipse  # noqa: E402
 
-from jaxav.datatypes import DrivableArea, Lanes  # noqa: E402
 
 from jaxav.planning import risk as risk_lib  # noqa: E402
 from jaxav.planning.config import PlannerConfig  # noqa: E402
 from jaxav.planning.types import PlanResult, Problem  # noqa: E402
-from jaxav.sim.figures import draw_boxes  # noqa: E402
+from jaxav.sim.figures import draw_area, draw_boxes, draw_lanes  # noqa: E402
 
 def uncertainty_ellipse(centre, cov, n_std, **kw) -> Ellipse:
     """The ``n_std`` ellipse of a 2x2 covariance."""
@@ -47,28 +46,6 @@ def obstacle_ellipse_axes(problem: Problem, cfg: PlannerConfig) -> np.ndarray:
     return np.asarray(obs.half_extent) + std
 
 
-def draw_area(ax, area: DrivableArea) -> None:
-    """Draws the drivable area: its bounds in light grey with a dark outline, the keep-out
-    polygons in mid grey over them."""
-    x0, y0, x1, y1 = np.asarray(area.bounds, float)
-    ax.add_patch(plt.Rectangle((x0, y0), x1 - x0, y1 - y0, fc="0.93", ec="0.3", lw=1.2, zorder=0))
-    for vertices, edges in zip(np.asarray(area.vertices)[np.asarray(area.valid)],
-                               np.asarray(area.edge_valid)[np.asarray(area.valid)]):
-        ax.add_patch(Polygon(vertices[edges], closed=True, fc="0.72", ec="0.3", lw=1.0, zorder=1))
-
-
-def draw_lanes(ax, lanes: Lanes) -> None:
-    """Draws lane centre lines dashed, with an arrow at a third of each lane's length in
-    its driving direction."""
-    for lane in np.flatnonzero(np.asarray(lanes.valid)):
-        points = np.asarray(lanes.points[lane])
-        ax.plot(points[:, 0], points[:, 1], color="0.55", ls=(0, (5, 4)), lw=0.8, zorder=1)
-        xy, heading = (np.asarray(x) for x in lanes.pose_at(lane, lanes.length[lane] / 3.0, 0.0))
-        step = 1.5 * np.array([np.cos(heading), np.sin(heading)])
-        ax.annotate("", xy=xy + step, xytext=xy - step, arrowprops={"arrowstyle": "->", "color": "0.4", "lw": 1.0},
-                    zorder=2)
-
-
 def plot_plan(ax, problem: Problem, result: PlanResult, cfg: PlannerConfig, ellipse_every: int = 5,
               n_std: float = 2.0, title: str | None = None) -> None:
     """Draws one (unbatched) problem and its plan on ``ax``: the drivable area
@@ -87,9 +64,8 @@ def plot_plan(ax, problem: Problem, result: PlanResult, cfg: PlannerConfig, elli
     bounds = np.asarray(problem.area.bounds, float)
     (x0, y0), (x1, y1) = np.maximum(bounds[:2], points.min(0) - 10.0), np.minimum(bounds[2:], points.max(0) + 10.0)
     draw_area(ax, problem.area)
-    road = problem.road
-    for lane in range(1, 0 if road is None else int(road.num_lanes)):
-        ax.plot([x0, x1], [lane * float(road.lane_width)] * 2, color="0.6", ls=(0, (4, 4)), lw=0.8, zorder=1)
+    if problem.lanes is not None:
+        draw_lanes(ax, problem.lanes)
 
     obs = problem.obstacles
     keep = np.asarray(risk_lib.kept_obstacles(obs, cfg))

@@ -25,7 +25,7 @@ convex outside is cut into convex keep-out pieces). ``lanes`` (optional) are the
 centre lines as polylines in driving direction (``jaxav.datatypes.Lanes``, Frenet
 coordinates; read by ``load_lanes`` and drawn, not yet planned on). ``scene`` is
 optional; a scene
-has no lanes (``Problem.road`` is None), so its stop check brakes with the wheel held
+has no lanes (``Problem.lanes`` is None), so its stop check brakes with the wheel held
 or straight (``stopping.stop_control``).
 Every error is a ``MapError`` naming the file, the field and the value.
 """
@@ -119,7 +119,7 @@ def load_scene(path: str | pathlib.Path, cfg: PlannerConfig, capacity: int | Non
         risk_bound=jnp.asarray(1.0 - cfg.p_safe, jnp.float32),
         area=_area(doc, path),
         obstacles=beliefs,
-        road=None,
+        lanes=None,
     )
 
 

@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxav.datatypes import DrivableArea, ObstacleBelief, belief_from_boxes
+from jaxav.datatypes import ObstacleBelief, belief_from_boxes
 from jaxav.planning.config import PlannerConfig
 from jaxav.planning.types import Problem
 from jaxav.sim.scenario import Scenario
@@ -29,9 +29,8 @@ class ProblemError(ValueError):
 def problem_with_beliefs(scenario: Scenario, cfg: PlannerConfig, obstacles: ObstacleBelief) -> Problem:
     """The problem of one (unbatched) scene with the given obstacle beliefs: the true ego
     state with the planner's localisation covariance ``cfg.initial_cov``, the goal with
-    ``cfg.goal_radius``, the chance bound ``1 - cfg.p_safe``, and the road, as the
-    drivable area (``DrivableArea.from_road``) and the lanes (each cycle of the closed
-    loop)."""
+    ``cfg.goal_radius``, the chance bound ``1 - cfg.p_safe``, and the scene's drivable
+    area and lanes (each cycle of the closed loop)."""
     return Problem(
         ego_state=scenario.ego_state,
         ego_cov=jnp.asarray(cfg.initial_cov, jnp.float32),
@@ -39,9 +38,9 @@ def problem_with_beliefs(scenario: Scenario, cfg: PlannerConfig, obstacles: Obst
         goal=scenario.goal[:2],
         goal_radius=jnp.asarray(cfg.goal_radius, jnp.float32),
         risk_bound=jnp.asarray(1.0 - cfg.p_safe, jnp.float32),
-        area=DrivableArea.from_road(scenario.road),
+        area=scenario.area,
         obstacles=obstacles,
-        road=scenario.road,
+        lanes=scenario.lanes,
     )
 
 
@@ -52,7 +51,7 @@ def problem_from_scenario(
     """``problem_with_beliefs`` with the traffic as the beliefs (``belief_from_boxes``,
     ``capacity`` slots, by default one per vehicle slot; fewer slots are cheaper to plan
     with, and keep the vehicles nearest to the ego). Roadside clutter lies off the road,
-    which the road bounds already exclude."""
+    which the drivable area already excludes."""
     v = scenario.vehicles
     capacity = v.valid.shape[0] if capacity is None else capacity
     beliefs = belief_from_boxes(v.boxes, v.speed, v.valid, capacity, position_std, extent_std,
@@ -87,7 +86,7 @@ def problem_checks(problem: Problem) -> list[Check]:
     """Every requirement on an unbatched problem, in the order they are reported (the
     finite values first): jittable, so that the compiled planner (``INVALID_INPUT``)
     and ``validate_problem`` (the first failing value, named) check exactly the same."""
-    obs, road, area = problem.obstacles, problem.road, problem.area
+    obs, lanes, area = problem.obstacles, problem.lanes, problem.area
     valid = obs.valid
 
     def flat(x):
@@ -96,11 +95,11 @@ def problem_checks(problem: Problem) -> list[Check]:
     def per_slot(ok):  # [K, ...] -> [K], padding slots pass
         return jnp.all(ok.reshape(ok.shape[0], -1), -1) | ~valid
 
-    lanes = [] if road is None else [("road.lane_width", road.lane_width)]
+    lane_fields = [] if lanes is None else [("lanes.points", lanes.points), ("lanes.width", lanes.width)]
     checks = [Check(name, "is not finite", jnp.isfinite(flat(x)), flat(x)) for name, x in [
         ("ego_state", problem.ego_state), ("ego_cov", problem.ego_cov), ("ego_half_extent", problem.ego_half_extent),
         ("goal", problem.goal), ("goal_radius", problem.goal_radius), ("risk_bound", problem.risk_bound),
-        ("area.bounds", area.bounds), ("area.vertices", area.vertices), ("area.offsets", area.offsets)] + lanes]
+        ("area.bounds", area.bounds), ("area.vertices", area.vertices), ("area.offsets", area.offsets)] + lane_fields]
     checks += [Check(f"obstacles.{name}", "is not finite", per_slot(jnp.isfinite(getattr(obs, name))),
                      getattr(obs, name)) for name in OBSTACLE_FIELDS]
     outside = "lies outside the drivable area (area.bounds less its keep-out polygons)"
@@ -112,10 +111,10 @@ def problem_checks(problem: Problem) -> list[Check]:
         Check("area.bounds", "must have x_min < x_max and y_min < y_max",
               flat((area.bounds[0] < area.bounds[2]) & (area.bounds[1] < area.bounds[3])), area.bounds[None]),
     ]
-    if road is not None:
+    if lanes is not None:
         checks += [
-            Check("road.lane_width", "must be positive", flat(road.lane_width > 0.0), flat(road.lane_width)),
-            Check("road.num_lanes", "must be at least 1", flat(road.num_lanes >= 1), flat(road.num_lanes)),
+            Check("lanes.width", "must be positive", flat((lanes.width > 0.0) | ~lanes.valid), flat(lanes.width)),
+            Check("lanes.valid", "must hold at least one lane", flat(jnp.any(lanes.valid)), flat(jnp.sum(lanes.valid))),
         ]
     checks += [
         Check("obstacles.half_extent", "must be positive", per_slot(obs.half_extent > 0.0), obs.half_extent),

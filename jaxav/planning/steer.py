@@ -148,7 +148,7 @@ def node_checks(
     r = r + area_risk if cfg.boundary_chance else r
     ok = inside & ~collision & risk_lib.chance_ok(r, spent, problem.risk_bound, cfg)
     if cfg.stop_check and stop:
-        wheel = None if prev is None or problem.road is not None else stopping.held_steer(prev, state, cfg)
+        wheel = None if prev is None or problem.lanes is not None else stopping.held_steer(prev, state, cfg)
         ok = ok & jnp.any(jnp.stack([can_stop(lane, state, cov, time, spent + r, problem, obstacle_cov, keep, cfg,
                                               prediction, wheel) for lane in range(2)]))
     return r, ok
@@ -164,9 +164,9 @@ def can_stop(
     up to the node itself (``stopping.stop_check``, ``stopping.stop_ok``). Without lanes
     the two stops hold the wheel at ``steer`` (``stopping.held_steer``; lane 0) or
     straight (lane 1)."""
-    lane_y = None if problem.road is None else stopping.stop_lanes(state, problem.road)[lane]
+    target = None if problem.lanes is None else stopping.stop_lanes(state, problem.lanes)[lane]
     steer = None if lane == 1 else steer
-    risk, free = stopping.stop_check(state, cov, time, lane_y, problem.ego_half_extent, problem, obstacle_cov, keep,
+    risk, free = stopping.stop_check(state, cov, time, target, problem.ego_half_extent, problem, obstacle_cov, keep,
                                      cfg, prediction, steer)
     return stopping.stop_ok(risk[None], free[None], spent, problem.risk_bound, cfg)[0]
 
@@ -258,7 +258,7 @@ def extend(
         risk_sum = lanes.risk_sum + r
         if cfg.stop_check:  # the stops of the steps that pass the rest; the second lane's where the first fails
             nodes = (nxt, ncov, time, risk_sum)
-            if problem.road is None:  # without lanes the stop holds the wheel where the step left it
+            if problem.lanes is None:  # without lanes the stop holds the wheel where the step left it
                 nodes += (jax.vmap(stopping.held_steer, (0, 0, None))(lanes.state, nxt, cfg),)
 
             def towards(lane):

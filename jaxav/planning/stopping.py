@@ -4,7 +4,7 @@ A car that can always stop safely never has to drive on into a collision. The
 stopping manoeuvre brakes at ``stop_decel`` while steering towards one lane's centre
 line, held for the whole stop (``stop_control``), so a stop that starts
 mid-lane-change turns back into one lane instead of ending across the lane line along
-a slanted heading (on a map without lanes, ``Problem.road`` None, the two stops hold
+a slanted heading (on a map without lanes, ``Problem.lanes`` None, the two stops hold
 the wheel where the node's step left it, or straight). The lane is one of two
 (``stop_lanes``): the lane holding the ego's centre, or the lane across the nearer lane
 line. Mid-lane-change the second is the
@@ -67,7 +67,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxav.datatypes import ObstacleBelief, Road
+from jaxav.datatypes import Lanes, ObstacleBelief
+from jaxav.datatypes.lanes import lane_direction
 from jaxav.geometry import fast_atan2, fast_tan, wrap_angle
 from jaxav.planning import prediction as prediction_lib
 from jaxav.planning import risk as risk_lib
@@ -82,23 +83,34 @@ MIN_PREVIEW = 5.0  # m, shortest look-ahead of the lane-centre heading
 SUBSTEPS = 4  # integration steps between two checked poses
 
 
-def stop_lanes(state: jax.Array, road: Road) -> jax.Array:
-    """``[2]`` m: the centre lines a stop from ``state [4]`` may return to, the ``y`` of the
-    lane holding the ego's centre first, then of the lane across the nearer lane line
-    (the same lane again where that line is the road's edge)."""
-    if road is None:
-        raise ProblemError("road = None: a stop towards a lane needs the problem's lanes (Problem.road), which a "
+def stop_lanes(state: jax.Array, lanes: Lanes) -> jax.Array:
+    """``[2]`` int32: the lanes (indices into ``lanes``) a stop from ``state [4]`` may
+    return to, among the valid lanes running the ego's way (within 90 degrees of its
+    heading; all of them if none is): the lane whose centre line is nearest the ego's
+    centre first, then the nearest lane on the other side of the ego (across the nearer
+    lane line; the same lane again where that line is the road's edge). On the straight
+    road the first is the lane holding the centre."""
+    if lanes is None:
+        raise ProblemError("lanes = None: a stop towards a lane needs the problem's lanes (Problem.lanes), which a "
                            "problem on a map without lanes has not")
-    lane = jnp.clip(jnp.floor(state[1] / road.lane_width), 0, road.num_lanes - 1)
-    across = jnp.where(state[1] - road.lane_center(lane) >= 0.0, lane + 1, lane - 1)
-    return road.lane_center(jnp.stack([lane, jnp.clip(across, 0, road.num_lanes - 1)]))
+    _, d, ux, uy = jax.vmap(lane_direction, (0, 0, None))(lanes.points, lanes.arc, state[:2])
+    ways = lanes.valid & (ux * jnp.cos(state[2]) + uy * jnp.sin(state[2]) > 0.0)
+    ways = jnp.where(jnp.any(ways), ways, lanes.valid)
+    distance = jnp.where(ways, jnp.abs(d), jnp.inf)
+    near = jnp.argmin(distance)
+    beyond = ways & jnp.where(d[near] >= 0.0, d < 0.0, d >= 0.0)  # lanes whose centre is on the ego's other side
+    across = jnp.where(jnp.any(beyond), jnp.argmin(jnp.where(beyond, distance, jnp.inf)), near)
+    return jnp.stack([near, across]).astype(jnp.int32)
 
 
-def lane_centre_heading(state: jax.Array, lane_y: jax.Array, cfg: PlannerConfig) -> jax.Array:
-    """``[]`` rad: the heading from ``state`` towards the centre line at ``y = lane_y``,
-    ``stop_preview`` s (at least ``MIN_PREVIEW`` m) ahead along the road."""
+def lane_centre_heading(state: jax.Array, lanes: Lanes, lane: jax.Array, cfg: PlannerConfig) -> jax.Array:
+    """``[]`` rad: the heading from ``state`` towards lane ``lane``'s centre line,
+    ``stop_preview`` s (at least ``MIN_PREVIEW`` m) ahead along the lane's direction at
+    the ego: ``atan2(-d, lookahead)`` turned by that direction (on the straight road
+    ``atan2(lane_y - y, lookahead)``)."""
     lookahead = jnp.maximum(state[3] * cfg.stop_preview, MIN_PREVIEW)
-    return fast_atan2(lane_y - state[1], lookahead)
+    _, d, ux, uy = lane_direction(lanes.points[lane], lanes.arc[lane], state[:2])
+    return fast_atan2(lookahead * uy - d * ux, lookahead * ux + d * uy)
 
 
 def held_steer(prev: jax.Array, state: jax.Array, cfg: PlannerConfig) -> jax.Array:
@@ -110,18 +122,18 @@ def held_steer(prev: jax.Array, state: jax.Array, cfg: PlannerConfig) -> jax.Arr
     return jnp.clip(steer, -cfg.vehicle.max_steer, cfg.vehicle.max_steer)
 
 
-def stop_control(state: jax.Array, lane_y: jax.Array | None, cfg: PlannerConfig,
+def stop_control(state: jax.Array, lanes: Lanes | None, lane: jax.Array, cfg: PlannerConfig,
                  decel: float | None = None, steer: jax.Array | None = None) -> jax.Array:
-    """``[2]`` control of the stopping manoeuvre at ``state [4]`` towards the centre line
-    ``lane_y`` (held for the whole stop, ``stop_lanes``): deceleration ``decel``
+    """``[2]`` control of the stopping manoeuvre at ``state [4]`` towards lane ``lane`` of
+    ``lanes`` (held for the whole stop, ``stop_lanes``): deceleration ``decel``
     (default ``stop_decel``, what the check assumes) and the steering angle
-    ``stop_gain`` times the heading error to ``lane_centre_heading``; ``lane_y=None``
+    ``stop_gain`` times the heading error to ``lane_centre_heading``; ``lanes=None``
     (a problem without lanes): the wheel held at ``steer`` (``held_steer``; default
     straight), so that a stop mid-turn goes on turning."""
-    if lane_y is None:
+    if lanes is None:
         steer = jnp.zeros(()) if steer is None else steer
     else:
-        steer = cfg.stop_gain * wrap_angle(lane_centre_heading(state, lane_y, cfg) - state[2])
+        steer = cfg.stop_gain * wrap_angle(lane_centre_heading(state, lanes, lane, cfg) - state[2])
     decel = cfg.stop_decel if decel is None else decel
     return clip_control(jnp.stack([-jnp.asarray(decel, jnp.float32), steer]), cfg.vehicle)
 
@@ -141,14 +153,14 @@ def stop_times(speed: jax.Array, cfg: PlannerConfig) -> jax.Array:
     return speed / cfg.stop_decel * jnp.asarray(np.sort(np.concatenate([by_time, by_distance])), jnp.float32)
 
 
-def stop_poses(state: jax.Array, lane_y: jax.Array | None, cfg: PlannerConfig,
+def stop_poses(state: jax.Array, lanes: Lanes | None, lane: jax.Array, cfg: PlannerConfig,
                steer: jax.Array | None = None) -> tuple[jax.Array, jax.Array]:
-    """Poses ``[n + 1, 3]`` of the stopping manoeuvre from ``state [4]`` towards the
-    centre line ``lane_y`` and their times ``[n + 1]`` s after it starts: the poses at
+    """Poses ``[n + 1, 3]`` of the stopping manoeuvre from ``state [4]`` towards lane
+    ``lane`` (``stop_control``) and their times ``[n + 1]`` s after it starts: the poses at
     the ``n`` ``stop_times``, integrated in ``SUBSTEPS`` equal steps between two of them
     (midpoint rule in speed and heading: the speed falls linearly, so a straight stop's
     distances are exact), then the rest pose ``REST_WAIT`` s later."""
-    return _checked(*stop_path(state, lane_y, cfg, steer, every=False))
+    return _checked(*stop_path(state, lanes, lane, cfg, steer, every=False))
 
 
 def _checked(substeps: jax.Array, times: jax.Array) -> tuple[jax.Array, jax.Array]:
@@ -157,7 +169,7 @@ def _checked(substeps: jax.Array, times: jax.Array) -> tuple[jax.Array, jax.Arra
     return jnp.concatenate([poses, poses[-1:]]), jnp.concatenate([times, (times[-1] + REST_WAIT)[None]])
 
 
-def stop_path(state: jax.Array, lane_y: jax.Array | None, cfg: PlannerConfig,
+def stop_path(state: jax.Array, lanes: Lanes | None, lane: jax.Array, cfg: PlannerConfig,
               steer: jax.Array | None = None, every: bool = True) -> tuple[jax.Array, jax.Array]:
     """Every integration pose ``[n, SUBSTEPS, 3]`` of the stop (``stop_poses``), the last
     of each row at the row's time of ``stop_times`` ``[n]``; ``every=False``: the last
@@ -165,7 +177,7 @@ def stop_path(state: jax.Array, lane_y: jax.Array | None, cfg: PlannerConfig,
     times = stop_times(state[3], cfg)
 
     def step(s, h):
-        wheel = stop_control(s, lane_y, cfg, steer=steer)[1]
+        wheel = stop_control(s, lanes, lane, cfg, steer=steer)[1]
         v_mid = s[3] - 0.5 * cfg.stop_decel * h
         yaw_rate = v_mid / cfg.vehicle.wheelbase * fast_tan(wheel)
         yaw_mid = s[2] + 0.5 * yaw_rate * h
@@ -213,13 +225,13 @@ def braking_time(elapsed: jax.Array, speed: jax.Array, decel: float) -> jax.Arra
 
 
 def stop_check(
-    state: jax.Array, cov: jax.Array, time: jax.Array, lane_y: jax.Array | None, ego_half: jax.Array,
+    state: jax.Array, cov: jax.Array, time: jax.Array, lane: jax.Array | None, ego_half: jax.Array,
     problem: Problem,
     obstacle_cov: jax.Array, keep: jax.Array, cfg: PlannerConfig, prediction: Prediction | None = None,
     steer: jax.Array | None = None,
 ) -> tuple[jax.Array, jax.Array]:
-    """The stopping manoeuvre from a node towards the centre line ``lane_y`` (``None``:
-    the wheel held at ``steer``, ``stop_control``; module docstring): ``risk [n + 1]``
+    """The stopping manoeuvre from a node towards lane ``lane`` of ``problem.lanes`` (on a
+    problem without lanes the wheel held at ``steer``, ``stop_control``; module docstring): ``risk [n + 1]``
     (Eq. 22 at each checked pose, ``stop_poses``, the node's covariance ``cov [3, 3]``,
     obstacles as ``prediction`` has them at ``time`` s plus the pose's time, followers
     braking from their predicted speed at ``time``, and leaders with ``leader_decel``;
@@ -233,7 +245,7 @@ def stop_check(
     ahead = None if cfg.leader_decel is None else leaders(state[:3], at_node, ego_half, obs)
     ratio = prediction_lib.speed_ratio(prediction, time)  # [K] predicted over believed speed at the node
     speed = ratio * jnp.sqrt(jnp.sum(obs.velocity**2, -1))
-    path, times = stop_path(state, lane_y, cfg, steer, every=problem.area.capacity > 0)
+    path, times = stop_path(state, problem.lanes, lane, cfg, steer, every=problem.area.capacity > 0)
     poses, elapsed = _checked(path, times)
     # The area at every integration pose, SUBSTEPS per interval, where it has keep-out corners to cut; on the
     # straight road (no keep-out polygons) at the checked poses, as before: the scan that keeps every pose made
@@ -269,14 +281,14 @@ def stop_checks(
 ) -> tuple[jax.Array, jax.Array]:
     """``stop_check`` towards each of the node's two ``stop_lanes``: ``risk [2, n + 1]``
     and ``free [2]``. ``stop_ok`` says which of the two the node can take. Without
-    lanes (``problem.road`` None) they are the stops with the wheel held at ``steer`` and
+    lanes (``problem.lanes`` None) they are the stops with the wheel held at ``steer`` and
     held straight."""
-    if problem.road is None:
+    if problem.lanes is None:
         held, straight = (stop_check(state, cov, time, None, ego_half, problem, obstacle_cov, keep, cfg, prediction, s)
                           for s in (steer, None))
         return jnp.stack([held[0], straight[0]]), jnp.stack([held[1], straight[1]])
-    return jax.vmap(lambda lane_y: stop_check(state, cov, time, lane_y, ego_half, problem, obstacle_cov, keep, cfg,
-                                              prediction))(stop_lanes(state, problem.road))
+    return jax.vmap(lambda lane: stop_check(state, cov, time, lane, ego_half, problem, obstacle_cov, keep, cfg,
+                                            prediction))(stop_lanes(state, problem.lanes))
 
 
 def stop_ok(risk: jax.Array, free: jax.Array, spent: jax.Array, bound: jax.Array, cfg: PlannerConfig) -> jax.Array:
@@ -287,7 +299,7 @@ def stop_ok(risk: jax.Array, free: jax.Array, spent: jax.Array, bound: jax.Array
 
 def choose_stop_lane(state: jax.Array, cov: jax.Array, time: jax.Array, problem: Problem,
                      cfg: PlannerConfig, driven_decel: float | None = None) -> jax.Array:
-    """``[]`` m: the centre line a stop from ``state [4]`` (pose covariance ``cov``,
+    """``[]`` int32: the lane (an index into ``problem.lanes``) a stop from ``state [4]`` (pose covariance ``cov``,
     ``time`` s after ``problem``'s beliefs) returns to: the first of its ``stop_lanes``
     whose stop passes ``stop_checks`` and the chance constraint; where neither does at
     ``cfg.stop_decel`` (an obstacle perceived late, closer than the checked braking
@@ -315,4 +327,4 @@ def choose_stop_lane(state: jax.Array, cov: jax.Array, time: jax.Array, problem:
         risk, free, hard = judged(dataclasses.replace(cfg, stop_decel=driven_decel))
     worst = jnp.where(free | ~jnp.any(free), jnp.max(risk, -1), jnp.inf)
     choice = jnp.select([jnp.any(checked), jnp.any(hard)], [jnp.argmax(checked), jnp.argmax(hard)], jnp.argmin(worst))
-    return stop_lanes(state, problem.road)[choice]
+    return stop_lanes(state, problem.lanes)[choice]

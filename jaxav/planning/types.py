@@ -1,6 +1,6 @@
 """Planner inputs and outputs as fixed-shape pytrees: the planning problem, the returned
 path and the plan result. The tree is in ``tree.py``; the obstacle beliefs, the drivable
-area and the road the problem holds are shared types (``jaxav.datatypes``)."""
+area and the lanes the problem holds are shared types (``jaxav.datatypes``)."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from jaxav.datatypes import DrivableArea, ObstacleBelief, Road
+from jaxav.datatypes import DrivableArea, Lanes, ObstacleBelief
 from jaxav.planning.tree import Tree
 
 
@@ -18,10 +18,9 @@ from jaxav.planning.tree import Tree
 class Problem:
     """One planning problem: the ego belief, the goal, where the ego may drive, the
     obstacles, and the lanes. ``area`` decides where the footprint may be (exact test and
-    chance constraint, ``DrivableArea.check``); ``road`` gives the lane centre lines the
-    stopping manoeuvre returns to (``stopping.stop_lanes``), and is ``None`` on a map
-    without lanes, where the stop holds the wheel (``stopping.held_steer``) or
-    straightens it."""
+    chance constraint, ``DrivableArea.check``); ``lanes`` are the lane centre lines the
+    stopping manoeuvre returns to (``stopping.stop_lanes``), ``None`` on a map without
+    lanes, where the stop holds the wheel (``stopping.held_steer``) or straightens it."""
 
     ego_state: jax.Array  # [4] (x, y, yaw, v), mean
     ego_cov: jax.Array  # [3, 3] pose covariance
@@ -31,7 +30,7 @@ class Problem:
     risk_bound: jax.Array  # [] chance bound 1 - p_safe (Eq. 23): an input, one compiled planner serves any p_safe
     area: DrivableArea
     obstacles: ObstacleBelief
-    road: Road | None = None
+    lanes: Lanes | None = None
 
 
 @struct.dataclass

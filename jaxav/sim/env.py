@@ -8,8 +8,8 @@ model with the actuator noise of Eq. 16 (``dynamics.step_noisy``, covariance
 at rest stays put); the traffic moves with ``traffic.step`` and sees the ego
 as a possible leader. Every step checks the ground truth: collision of the ego box
 with a vehicle (``geometry.bev_boxes_overlap``), the clearance to the nearest vehicle
-(``geometry.bev_box_distance``), leaving the road, and arrival within ``goal_radius``
-of the goal. An episode is done at the first collision, at arrival, or after
+(``geometry.bev_box_distance``), leaving the drivable area (``DrivableArea.contains``),
+and arrival within ``goal_radius`` of the goal. An episode is done at the first collision, at arrival, or after
 ``max_steps``; stepping a done state returns it unchanged, so a batch of episodes runs
 in lock-step. Who computes the control (the planner in the loop,
 ``jaxav.closed_loop.rollout``, or a learner through ``jaxav.closed_loop.brax_env``) is not
@@ -93,7 +93,7 @@ def _judge(state: EnvState, cfg: EnvConfig) -> EnvState:
     gap = clearance(sc)
     collided = state.collided | (gap <= 0.0)
     reached = state.reached | (~collided & (goal_distance(sc) <= cfg.goal_radius))
-    off_road = state.off_road | ~sc.road.contains(sc.ego_state[:3], 0.5 * sc.ego_size[:2])
+    off_road = state.off_road | ~sc.area.contains(sc.ego_state[:3], 0.5 * sc.ego_size[:2])
     done = collided | reached | (state.step >= cfg.max_steps)
     return state.replace(collided=collided, reached=reached, off_road=off_road, done=done, clearance=gap)
 
@@ -126,7 +126,7 @@ def step(state: EnvState, control: jax.Array, cfg: EnvConfig) -> EnvState:
         ego = dynamics.step_noisy(k_noise, sc.ego_state, control, cfg.dt, cfg.scenario.vehicle, q, moving)
     else:  # a noise-free world (a zero Q has no Cholesky factor)
         ego = dynamics.step(sc.ego_state, control, cfg.dt, cfg.scenario.vehicle)
-    vehicles = traffic.step(sc.vehicles, sc.ego_box, sc.ego_state[3], cfg.dt, cfg.scenario.traffic)
+    vehicles = traffic.step(sc.vehicles, sc.ego_box, sc.ego_state[3], sc.lanes, cfg.dt, cfg.scenario.traffic)
     moved = jnp.sqrt(jnp.sum((ego[:2] - sc.ego_state[:2]) ** 2))
     nxt = state.replace(
         scenario=sc.replace(ego_state=ego, vehicles=vehicles), key=key, step=state.step + 1,

@@ -19,6 +19,7 @@ import jax
 import jax.numpy as jnp
 
 from jaxav.config import check_fields
+from jaxav.geometry import wrap_angle
 from jaxav.sim import env, traffic
 from jaxav.sim.scenario import Scenario
 
@@ -37,17 +38,17 @@ class EscapeConfig:
         check_fields(self, [(self.horizon > 0.0, "horizon", "must be positive")])
 
 
-def escape_control(state: env.EnvState, lane_y: jax.Array, speed_law: jax.Array, cfg: env.EnvConfig,
+def escape_control(state: env.EnvState, lane: jax.Array, speed_law: jax.Array, cfg: env.EnvConfig,
                    escape: EscapeConfig) -> jax.Array:
-    """``[2]`` control of one manoeuvre: the heading towards the lane centre ``lane_y``
+    """``[2]`` control of one manoeuvre: the heading towards lane ``lane``'s centre line
     (``traffic.lane_keeping_target`` with the escape's shorter preview) and full braking (``BRAKE``) or the IDM
-    acceleration behind the nearest vehicle ahead overlapping the ego (``IDM``)."""
+    acceleration behind the nearest vehicle ahead overlapping the ego in that lane's frame (``IDM``)."""
     sc, tcfg, vehicle = state.scenario, cfg.scenario.traffic, cfg.scenario.vehicle
     ego = sc.ego_state
-    target = traffic.lane_keeping_target(ego[1], ego[3], lane_y, escape.preview)
-    steer = escape.heading_gain * (target - ego[2])
-    gap, leader = traffic.gap_to_leader(sc.ego_box[None], sc.vehicles.boxes, sc.vehicles.valid, tcfg)
-    idm = traffic.idm_acceleration(ego[3], jnp.maximum(ego[3], 1.0), gap[0], sc.vehicles.speed[leader[0]], tcfg)
+    target = traffic.lane_keeping_target(sc.lanes, lane, ego[:2], ego[3], escape.preview, 0.0)
+    steer = escape.heading_gain * wrap_angle(target - ego[2])
+    gap, leader = traffic.lane_leader(lane, sc.ego_box, sc.vehicles.boxes, sc.vehicles.valid, sc.lanes, tcfg)
+    idm = traffic.idm_acceleration(ego[3], jnp.maximum(ego[3], 1.0), gap, sc.vehicles.speed[leader], tcfg)
     accel = jnp.where(speed_law == BRAKE, -vehicle.max_decel, idm)
     return jnp.stack([accel, steer])
 
@@ -61,17 +62,16 @@ def savable(scenario: Scenario, cfg: env.EnvConfig, escape: EscapeConfig = Escap
     """``[]`` bool: some escape manoeuvre (module docstring) keeps the ego of ``scenario``
     collision-free for ``escape.horizon`` s. Jittable; vmap over scenarios."""
     quiet = noise_free(cfg)
-    road = scenario.road
-    lanes = jnp.clip(scenario.ego_lane + jnp.array([-1, 0, 1]), 0, road.num_lanes - 1)
-    lane_y = jnp.repeat(road.lane_center(lanes), 2)
+    num_lanes = jnp.sum(scenario.lanes.valid)
+    lanes = jnp.repeat(jnp.clip(scenario.ego_lane + jnp.array([-1, 0, 1]), 0, num_lanes - 1), 2)
     speed_law = jnp.tile(jnp.array([BRAKE, IDM]), 3)
     steps = round(escape.horizon / cfg.dt)
 
-    def drive(y, law):
+    def drive(lane, law):
         def one(state, _):
-            return env.step(state, escape_control(state, y, law, quiet, escape), quiet), None
+            return env.step(state, escape_control(state, lane, law, quiet, escape), quiet), None
 
         final, _ = jax.lax.scan(one, env.init(scenario, jax.random.key(0), quiet), None, length=steps)
         return final.collided
 
-    return ~jnp.all(jax.vmap(drive)(lane_y, speed_law))
+    return ~jnp.all(jax.vmap(drive)(lanes, speed_law))

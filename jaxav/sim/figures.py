@@ -14,6 +14,7 @@ import numpy as np  # noqa: E402
 from matplotlib.patches import Polygon  # noqa: E402
 
 from jaxav import files  # noqa: E402
+from jaxav.datatypes import DrivableArea, Lanes  # noqa: E402
 from jaxav.geometry import box_corners_bev  # noqa: E402
 from jaxav.sim.lidar import Scan  # noqa: E402
 from jaxav.sim.scenario import Scenario  # noqa: E402
@@ -30,17 +31,33 @@ def draw_boxes(ax, boxes, color, label=None, fill=False, alpha=1.0, lw=1.2):
         ax.plot([b[0], front[0]], [b[1], front[1]], color=color, lw=lw * 0.8, alpha=alpha)
 
 
+def draw_area(ax, area: DrivableArea) -> None:
+    """Draws the drivable area: its bounds in light grey with a dark outline, the keep-out
+    polygons in mid grey over them."""
+    x0, y0, x1, y1 = np.asarray(area.bounds, float)
+    ax.add_patch(plt.Rectangle((x0, y0), x1 - x0, y1 - y0, fc="0.93", ec="0.3", lw=1.2, zorder=0))
+    for vertices, edges in zip(np.asarray(area.vertices)[np.asarray(area.valid)],
+                               np.asarray(area.edge_valid)[np.asarray(area.valid)]):
+        ax.add_patch(Polygon(vertices[edges], closed=True, fc="0.72", ec="0.3", lw=1.0, zorder=1))
+
+
+def draw_lanes(ax, lanes: Lanes) -> None:
+    """Draws lane centre lines dashed, with an arrow at a third of each lane's length in
+    its driving direction."""
+    for lane in np.flatnonzero(np.asarray(lanes.valid)):
+        points = np.asarray(lanes.points[lane])
+        ax.plot(points[:, 0], points[:, 1], color="0.55", ls=(0, (5, 4)), lw=0.8, zorder=1)
+        xy, heading = (np.asarray(x) for x in lanes.pose_at(lane, lanes.length[lane] / 3.0, 0.0))
+        step = 1.5 * np.array([np.cos(heading), np.sin(heading)])
+        ax.annotate("", xy=xy + step, xytext=xy - step, arrowprops={"arrowstyle": "->", "color": "0.4", "lw": 1.0},
+                    zorder=2)
+
+
 def plot_scenario(ax, scenario: Scenario) -> None:
-    """Road, lane markings, traffic, clutter, ego and goal of one (unbatched) scenario,
-    in the world frame."""
-    road = scenario.road
-    x0, x1, width = float(road.x_min), float(road.x_max), float(road.width)
-    ax.add_patch(plt.Rectangle((x0, 0.0), x1 - x0, width, color="0.92", zorder=0))
-    for lane in range(1, int(road.num_lanes)):
-        y = lane * float(road.lane_width)
-        ax.plot([x0, x1], [y, y], color="0.6", ls=(0, (4, 4)), lw=0.8, zorder=1)
-    ax.plot([x0, x1], [0, 0], color="0.3", lw=1.2)
-    ax.plot([x0, x1], [width, width], color="0.3", lw=1.2)
+    """Drivable area, lane centre lines, traffic, clutter, ego and goal of one
+    (unbatched) scenario, in the world frame."""
+    draw_area(ax, scenario.area)
+    draw_lanes(ax, scenario.lanes)
     v = scenario.vehicles
     valid = np.asarray(v.valid)
     stopped = np.asarray(v.stopped)
@@ -51,8 +68,9 @@ def plot_scenario(ax, scenario: Scenario) -> None:
     draw_boxes(ax, np.asarray(scenario.ego_box)[None], "tab:red", "ego", lw=2.0)
     goal = np.asarray(scenario.goal)
     ax.plot(goal[0], goal[1], marker="*", ms=14, color="tab:green", label="goal", ls="none")
+    x0, y0, x1, y1 = np.asarray(scenario.area.bounds, float)
     ax.set_xlim(x0, x1)
-    ax.set_ylim(-8.0, width + 8.0)
+    ax.set_ylim(y0 - 8.0, y1 + 8.0)
     ax.set_aspect("equal")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")

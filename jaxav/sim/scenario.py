@@ -1,9 +1,14 @@
-"""Multi-lane highway scenarios: road, traffic, roadside clutter, ego and goal.
+"""Multi-lane road scenarios: road (lanes and drivable area), traffic, roadside clutter,
+ego and goal.
 
-The paper's setting: a straight road of ``num_lanes`` lanes in dense traffic where the
-ego vehicle must change lanes to reach a goal 30-60 m ahead. World frame: x along the
-road (the ego starts at x = 0), y to the left with y = 0 at the right road edge, z up
-with the ground at z = 0. Lane ``i`` is centred at ``(i + 0.5) * lane_width``.
+The paper's setting (``family="highway"``): a straight road of ``num_lanes`` lanes in
+dense traffic where the ego vehicle must change lanes to reach a goal 30-60 m ahead.
+World frame: x along the road (the ego starts at x = 0), y to the left with y = 0 at the
+right road edge, z up with the ground at z = 0. Lane ``i`` is centred at ``(i + 0.5) *
+lane_width``. ``family="curve"``: the same road bent along a circle of radius
+``curve_radius`` (uniform, turning left or right; ``jaxav.sim.roads``), the ego starting
+at the same pose. Everything along the road is placed by arc length on its lane
+(``Lanes.pose_at``), so on the straight road ``s = x + road_behind``.
 
 ``sample(key, cfg)`` is jittable (``cfg`` is static) and vmaps over keys. Vehicles are
 placed lane by lane with positive bumper-to-bumper gaps, so that no two boxes overlap by
@@ -22,17 +27,20 @@ harder than 3 m/s^2 at t = 0 for a sixth to a half of the moving cars.
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import jax
 import jax.numpy as jnp
 from flax import struct
 
 from jaxav.config import check_fields
-from jaxav.datatypes import Road
+from jaxav.datatypes import DrivableArea, Lanes, Road
+from jaxav.sim import roads
 from jaxav.sim.dynamics import VehicleParams
 from jaxav.sim.traffic import TrafficConfig, Vehicles, equilibrium_speeds, initial_speeds
 
 TRAFFIC_STARTS = ("idm_equilibrium", "headway_cap")
+FAMILIES = ("highway", "curve")
 
 CLUTTER_BARRIER, CLUTTER_POLE, CLUTTER_WALL = 0, 1, 2
 
@@ -41,6 +49,9 @@ CLUTTER_BARRIER, CLUTTER_POLE, CLUTTER_WALL = 0, 1, 2
 class ScenarioConfig:
     """Static description of the scenario distribution (hashable: a jit static arg)."""
 
+    family: str = "highway"  # the road: FAMILIES (module docstring)
+    curve_radius: tuple[float, float] = (150.0, 400.0)  # m, range of the "curve" family's radius
+    curve_segment: float = 10.0  # m, longest chord of the "curve" family's polygonal road
     num_lanes: int = 4
     lane_width: float = 3.6  # m
     road_behind: float = 30.0  # m of road behind the ego start
@@ -76,6 +87,12 @@ class ScenarioConfig:
             (self.goal_distance[0] <= self.goal_distance[1] < self.road_ahead, "goal_distance", "must lie on the road ahead"),
             (self.gap_min > 0, "gap_min", "must be positive"),
             (self.traffic_start in TRAFFIC_STARTS, "traffic_start", f"must be one of {TRAFFIC_STARTS}"),
+            (self.family in FAMILIES, "family", f"must be one of {FAMILIES}"),
+            (0.0 < self.curve_radius[0] <= self.curve_radius[1], "curve_radius", "must be an increasing positive pair"),
+            ((self.road_behind + self.road_ahead) / self.curve_radius[0] < 0.5 * math.pi, "curve_radius",
+             "must leave the road turning by less than pi / 2 (road_behind + road_ahead over the smallest radius)"),
+            (self.curve_radius[0] > self.road_width, "curve_radius", "must exceed the road's width"),
+            (self.curve_segment > 0.0, "curve_segment", "must be positive"),
         ]
         check_fields(self, checks)
 
@@ -97,7 +114,8 @@ class Clutter:
 class Scenario:
     """One traffic scene. Vmapped scenarios carry a leading batch axis on every field."""
 
-    road: Road
+    lanes: Lanes  # the lane centre lines (traffic keeps them; the planner's stop returns to them)
+    area: DrivableArea  # the road's drivable area (leaving it is off road)
     ego_state: jax.Array  # [4] (x, y, yaw, v), reference point at the box centre
     ego_size: jax.Array  # [3] (l, w, h)
     ego_lane: jax.Array  # [] int32
@@ -121,10 +139,11 @@ def _car_sizes(key: jax.Array, n: int, cfg: ScenarioConfig) -> jax.Array:
     return mean + std * z
 
 
-def _sample_vehicles(key: jax.Array, cfg: ScenarioConfig, ego_lane: jax.Array) -> Vehicles:
+def _sample_vehicles(key: jax.Array, cfg: ScenarioConfig, lanes: Lanes, ego_lane: jax.Array,
+                     ego_s: jax.Array) -> Vehicles:
     """Places ``max_vehicles`` slots lane by lane (slot i in lane i % num_lanes) with
-    random gaps, then keeps a random number of them that fit on the road and leave the
-    ego's neighbourhood free."""
+    random gaps along the lane's arc length, then keeps a random number of them that fit
+    on the road and leave the ego's neighbourhood (at ``ego_s [L]`` on each lane) free."""
     v, n_lanes = cfg.max_vehicles, cfg.num_lanes
     k_size, k_gap, k_off, k_yaw, k_speed, k_stop, k_count, k_perm, k_start = jax.random.split(key, 9)
     sizes = _car_sizes(k_size, v, cfg)
@@ -136,59 +155,71 @@ def _sample_vehicles(key: jax.Array, cfg: ScenarioConfig, ego_lane: jax.Array) -
     # Lane-major table [n_lanes, per_lane] of footprints (length + gap), then cumulative.
     table_idx = lane * per_lane + order
     footprint = jnp.zeros(n_lanes * per_lane).at[table_idx].set(sizes[:, 0] + gaps)
-    start = -cfg.road_behind + jax.random.uniform(k_start, (n_lanes, 1), maxval=cfg.gap_mean_extra)
+    start = jax.random.uniform(k_start, (n_lanes, 1), maxval=cfg.gap_mean_extra)
     rear = start + jnp.cumsum(footprint.reshape(n_lanes, per_lane), 1) - footprint.reshape(n_lanes, per_lane)
-    x = rear.reshape(-1)[table_idx] + 0.5 * sizes[:, 0]
-    lane_y = (lane + 0.5) * cfg.lane_width
-    y = lane_y + cfg.lateral_offset_std * jax.random.truncated_normal(k_off, -2.0, 2.0, (v,))
-    yaw = cfg.yaw_noise_std * jax.random.truncated_normal(k_yaw, -2.5, 2.5, (v,))
-    boxes = jnp.stack([x, y, 0.5 * sizes[:, 2], sizes[:, 0], sizes[:, 1], sizes[:, 2], yaw], -1)
+    s = rear.reshape(-1)[table_idx] + 0.5 * sizes[:, 0]  # arc length on the lane
+    offset = cfg.lateral_offset_std * jax.random.truncated_normal(k_off, -2.0, 2.0, (v,))
+    xy, heading = jax.vmap(lanes.pose_at)(lane, s, offset)
+    yaw = heading + cfg.yaw_noise_std * jax.random.truncated_normal(k_yaw, -2.5, 2.5, (v,))
+    boxes = jnp.concatenate([xy, 0.5 * sizes[:, 2:3], sizes, yaw[:, None]], -1)
 
     stopped = jax.random.uniform(k_stop, (v,)) < cfg.stopped_prob
     desired = jax.random.uniform(k_speed, (v,), minval=cfg.speed_range[0], maxval=cfg.speed_range[1])
     desired = jnp.where(stopped, 0.0, desired)
 
-    on_road = x + 0.5 * sizes[:, 0] < cfg.road_ahead
+    on_road = s + 0.5 * sizes[:, 0] < lanes.length[lane]
     ego_half = 0.5 * cfg.ego_size[0] + cfg.ego_clearance
-    clear_of_ego = (lane != ego_lane) | (jnp.abs(x) > ego_half + 0.5 * sizes[:, 0])
+    clear_of_ego = (lane != ego_lane) | (jnp.abs(s - ego_s[lane]) > ego_half + 0.5 * sizes[:, 0])
     candidate = on_road & clear_of_ego
     # Keep a random subset of `count` candidates (random priority, candidates first).
     count = jax.random.randint(k_count, (), cfg.num_vehicles[0], cfg.num_vehicles[1] + 1)
     priority = jnp.where(candidate, jax.random.uniform(k_perm, (v,)), 2.0)
     rank = jnp.argsort(jnp.argsort(priority))
     valid = candidate & (rank < count)
-    return Vehicles(
-        boxes=boxes, speed=desired, desired_speed=desired, lane=lane, lane_y=lane_y, stopped=stopped, valid=valid
-    )  # `speed` is set consistently with the headway by `sample`
+    return Vehicles(boxes=boxes, speed=desired, desired_speed=desired, lane=lane, stopped=stopped, valid=valid)
+    # `speed` is set consistently with the headway by `sample`
 
 
-def _sample_clutter(key: jax.Array, cfg: ScenarioConfig) -> Clutter:
-    """Roadside objects beyond both road edges: guard-rail barriers just off the edge,
-    poles a little further out, and walls further still."""
+def _sample_clutter(key: jax.Array, cfg: ScenarioConfig, lanes: Lanes) -> Clutter:
+    """Roadside objects beyond both road edges (placed off the outermost lanes by arc
+    length): guard-rail barriers just off the edge, poles a little further out, and
+    walls further still."""
     o = cfg.max_clutter
-    k_kind, k_x, k_side, k_off, k_len, k_valid = jax.random.split(key, 6)
+    k_kind, k_s, k_side, k_off, k_len, k_valid = jax.random.split(key, 6)
     kind = jax.random.randint(k_kind, (o,), 0, 3).astype(jnp.int32)
     side = jax.random.bernoulli(k_side, 0.5, (o,))  # True: left of the road
-    x = jax.random.uniform(k_x, (o,), minval=-cfg.road_behind, maxval=cfg.road_ahead)
+    lane = jnp.where(side, cfg.num_lanes - 1, 0)
+    s = jax.random.uniform(k_s, (o,), maxval=lanes.length[lane])
     # Per kind: distance beyond the edge, length, width, height.
     dist = jnp.array([0.8, 2.0, 5.0])[kind] + jax.random.uniform(k_off, (o,), maxval=1.5)
     length = jnp.array([8.0, 0.3, 12.0])[kind] * (0.5 + jax.random.uniform(k_len, (o,)))
     width = jnp.array([0.3, 0.3, 0.5])[kind]
     height = jnp.array([0.8, 4.0, 3.0])[kind]
-    y = jnp.where(side, cfg.road_width + dist + 0.5 * width, -dist - 0.5 * width)
-    boxes = jnp.stack([x, y, 0.5 * height, length, width, height, jnp.zeros(o)], -1)
+    beyond = 0.5 * cfg.lane_width + dist + 0.5 * width
+    xy, heading = jax.vmap(lanes.pose_at)(lane, s, jnp.where(side, beyond, -beyond))
+    boxes = jnp.concatenate([xy, jnp.stack([0.5 * height, length, width, height, heading], -1)], -1)
     valid = jax.random.uniform(k_valid, (o,)) < cfg.clutter_prob
     return Clutter(boxes=boxes, kind=kind, valid=valid)
 
 
 def road_of(cfg: ScenarioConfig) -> Road:
-    """The road every scenario of ``cfg`` drives on."""
+    """The straight road of ``cfg`` (the "highway" family's, which the others bend)."""
     return Road(
         lane_width=jnp.asarray(cfg.lane_width, jnp.float32),
         num_lanes=jnp.asarray(cfg.num_lanes, jnp.int32),
         x_min=jnp.asarray(-cfg.road_behind, jnp.float32),
         x_max=jnp.asarray(cfg.road_ahead, jnp.float32),
     )
+
+
+def lanes_and_area(key: jax.Array, cfg: ScenarioConfig) -> tuple[Lanes, DrivableArea]:
+    """The lanes and the drivable area of one road of ``cfg``'s family (``key`` draws the
+    curve's radius and direction)."""
+    if cfg.family == "highway":
+        road = road_of(cfg)
+        return Lanes.from_road(road, cfg.num_lanes), DrivableArea.from_road(road)
+    u = roads.vertex_u(cfg.road_behind, cfg.road_ahead, cfg.curve_segment)
+    return roads.lanes_and_area(u, cfg.num_lanes, cfg.lane_width, roads.curvature_of(key, cfg.curve_radius))
 
 
 def sample(key: jax.Array, cfg: ScenarioConfig) -> Scenario:
@@ -199,24 +230,28 @@ def sample(key: jax.Array, cfg: ScenarioConfig) -> Scenario:
     step = jnp.where(jax.random.bernoulli(k_goal_lane), 1, -1)
     step = jnp.where(ego_lane == 0, 1, jnp.where(ego_lane == cfg.num_lanes - 1, -1, step))
     goal_lane = (ego_lane + step).astype(jnp.int32)
-    goal_x = jax.random.uniform(k_goal, (), minval=cfg.goal_distance[0], maxval=cfg.goal_distance[1])
-    road = road_of(cfg)
+    goal_distance = jax.random.uniform(k_goal, (), minval=cfg.goal_distance[0], maxval=cfg.goal_distance[1])
+    lanes, area = lanes_and_area(jax.random.fold_in(k_lane, 1), cfg)  # a key of its own: the highway's draws stay
+    # Every family starts the ego at (0, lane centre) heading +x (roads.bend); its arc length on each lane:
+    centre_y = (jnp.arange(cfg.num_lanes) + 0.5) * cfg.lane_width
+    ego_s = jax.vmap(lambda lane, y: lanes.frenet_on(lane, jnp.stack([0.0, y]))[0])(jnp.arange(cfg.num_lanes), centre_y)
     ego_speed = jax.random.uniform(k_speed, (), minval=cfg.ego_speed_range[0], maxval=cfg.ego_speed_range[1])
-    ego_state = jnp.stack([0.0, road.lane_center(ego_lane), 0.0, ego_speed])
-    goal = jnp.stack([goal_x, road.lane_center(goal_lane), 0.0])
+    ego_state = jnp.stack([0.0, centre_y[ego_lane], 0.0, ego_speed])
+    goal_xy, goal_yaw = lanes.pose_at(goal_lane, ego_s[goal_lane] + goal_distance, jnp.zeros(()))
     scenario = Scenario(
-        road=road,
+        lanes=lanes,
+        area=area,
         ego_state=ego_state,
         ego_size=jnp.asarray(cfg.ego_size, jnp.float32),
         ego_lane=ego_lane,
-        goal=goal,
+        goal=jnp.concatenate([goal_xy, goal_yaw[None]]),
         goal_lane=goal_lane,
-        vehicles=_sample_vehicles(k_veh, cfg, ego_lane),
-        clutter=_sample_clutter(k_clut, cfg),
+        vehicles=_sample_vehicles(k_veh, cfg, lanes, ego_lane, ego_s),
+        clutter=_sample_clutter(k_clut, cfg, lanes),
     )
     if cfg.traffic_start == "headway_cap":
-        speed = initial_speeds(scenario.vehicles, scenario.ego_box, ego_speed, cfg.traffic)
+        speed = initial_speeds(scenario.vehicles, scenario.ego_box, ego_speed, lanes, cfg.traffic)
     else:
-        speed, ego_speed = equilibrium_speeds(scenario.vehicles, scenario.ego_box, ego_speed, cfg.traffic)
+        speed, ego_speed = equilibrium_speeds(scenario.vehicles, scenario.ego_box, ego_speed, lanes, cfg.traffic)
     return scenario.replace(ego_state=scenario.ego_state.at[3].set(ego_speed),
                             vehicles=scenario.vehicles.replace(speed=speed))

@@ -38,18 +38,17 @@ def _roll(scenario: Scenario, cfg: env.EnvConfig):
     quiet = escape.noise_free(cfg)
     tcfg = cfg.scenario.traffic
     v = scenario.vehicles
-    gap, lead = traffic.leaders(v, scenario.ego_box, scenario.ego_state[3], tcfg)
+    gap, lead = traffic.leaders(v, scenario.ego_box, scenario.ego_state[3], scenario.lanes, tcfg)
     accel = traffic.idm_acceleration(v.speed, v.desired_speed, gap, lead, tcfg)
-    lane_y = scenario.road.lane_center(scenario.ego_lane)
 
     def one(state, _):
-        u = escape.escape_control(state, lane_y, jnp.asarray(escape.IDM), quiet, escape.EscapeConfig())
+        u = escape.escape_control(state, scenario.ego_lane, jnp.asarray(escape.IDM), quiet, escape.EscapeConfig())
         state = env.step(state, u, quiet)
         return state, (state.scenario.vehicles.speed, state.scenario.vehicles.boxes[:, :2])
 
     _, (speed, centre) = jax.lax.scan(one, env.init(scenario, jax.random.key(0), quiet), None, length=cfg.max_steps)
-    ego_gap, _ = traffic.gap_to_leader(scenario.ego_box[None], v.boxes, v.valid, tcfg)
-    return accel, speed, centre[round(1.0 / cfg.dt) - 1], ego_gap[0]
+    ego_gap, _ = traffic.lane_leader(scenario.ego_lane, scenario.ego_box, v.boxes, v.valid, scenario.lanes, tcfg)
+    return accel, speed, centre[round(1.0 / cfg.dt) - 1], ego_gap
 
 
 def survey(key: jax.Array, cfg: ScenarioConfig, env_cfg: env.EnvConfig, n: int) -> dict[str, float]:

@@ -1,9 +1,13 @@
 """Motion of the other vehicles: lane keeping at a set speed with headway (IDM), or
-constant velocity.
+constant velocity, on the lanes of ``jaxav.datatypes.Lanes``.
 
-The leader of a vehicle is the nearest valid vehicle (or the ego) ahead of it whose
-lateral extent overlaps its own, so that an ego changing lanes is respected as soon
-as it enters the lane.
+The leader of a vehicle is the nearest valid vehicle (or the ego) ahead of it along its
+lane whose lateral extent overlaps its own, both measured in that lane's Frenet
+coordinates (``in_lane_frame``: ``s`` along, ``d`` across), so that an ego changing lanes
+is respected as soon as it enters the lane, on a curve as on the straight road (where
+``s = x - x_min`` and ``d = y - lane centre``: the arithmetic of the axis-aligned test).
+Lane keeping steers towards the lane's centre line with the lane's own heading fed
+forward (``lane_keeping_target``).
 """
 
 from __future__ import annotations
@@ -15,6 +19,9 @@ import jax.numpy as jnp
 
 from flax import struct
 
+from jaxav.datatypes import Lanes
+from jaxav.geometry import wrap_angle
+
 
 @struct.dataclass
 class Vehicles:
@@ -23,8 +30,7 @@ class Vehicles:
     boxes: jax.Array  # [V, 7] world frame (x, y, z, l, w, h, yaw), z at the box centre
     speed: jax.Array  # [V] m/s along the heading
     desired_speed: jax.Array  # [V] m/s set speed of the lane-keeping controller
-    lane: jax.Array  # [V] int32 lane index
-    lane_y: jax.Array  # [V] m, lateral position of the lane centre that lane keeping tracks
+    lane: jax.Array  # [V] int32 index of the lane (``Lanes``) it keeps and finds its leader in
     stopped: jax.Array  # [V] bool, parked or stopped (desired speed 0)
     valid: jax.Array  # [V] bool
 
@@ -50,7 +56,9 @@ def gap_to_leader(
 ) -> tuple[jax.Array, jax.Array]:
     """Bumper-to-bumper gap ``[V]`` to each vehicle's leader among ``others`` ``[M, 7]``
     and the leader's index ``[V]`` into ``others``; the gap is +inf where there is none.
-    Headings are taken as +x (yaw noise is small)."""
+    Boxes are in a frame whose ``x`` runs along the lane (``in_lane_frame``; the world
+    frame on the straight road) and their headings are taken along it (yaw noise is
+    small)."""
     dx = others[None, :, 0] - boxes[:, None, 0]  # [V, M]
     dy = jnp.abs(others[None, :, 1] - boxes[:, None, 1])
     lateral = dy < 0.5 * (others[None, :, 4] + boxes[:, None, 4]) + cfg.lateral_margin
@@ -58,6 +66,37 @@ def gap_to_leader(
     gap = dx - 0.5 * (others[None, :, 3] + boxes[:, None, 3])
     gap = jnp.where(ahead, gap, jnp.inf)
     return jnp.min(gap, axis=1), jnp.argmin(gap, axis=1)
+
+
+def in_lane_frame(boxes: jax.Array, lanes: Lanes, lane: jax.Array) -> jax.Array:
+    """``[M, 7]``: ``boxes [M, 7]`` in lane ``lane``'s Frenet frame, ``(s, d, z, l, w, h,
+    yaw - heading)`` (``Lanes.frenet_on``)."""
+    s, d, heading = jax.vmap(lambda xy: lanes.frenet_on(lane, xy))(boxes[:, :2])
+    return jnp.concatenate([s[:, None], d[:, None], boxes[:, 2:6], wrap_angle(boxes[:, 6] - heading)[:, None]], -1)
+
+
+def lane_leaders(lane: jax.Array, boxes: jax.Array, valid: jax.Array, lanes: Lanes, cfg: TrafficConfig
+                 ) -> tuple[jax.Array, jax.Array]:
+    """Gaps ``[N]`` and indices ``[N]`` into ``boxes [M, 7]`` (``valid [M]``) of the leaders
+    of the first ``N`` of them, each driving in its lane ``lane [N]``: ``gap_to_leader``
+    in that lane's frame (every box's frame on every lane computed once, so a box and
+    itself are the same numbers and it is never its own leader)."""
+    frames = jax.vmap(lambda l: in_lane_frame(boxes, lanes, l))(jnp.arange(lanes.valid.shape[0]))  # [L, M, 7]
+
+    def one(i, l):
+        gap, leader = gap_to_leader(frames[l, i][None], frames[l], valid, cfg)
+        return gap[0], leader[0]
+
+    return jax.vmap(one)(jnp.arange(lane.shape[0]), lane)
+
+
+def lane_leader(lane: jax.Array, box: jax.Array, others: jax.Array, others_valid: jax.Array, lanes: Lanes,
+                cfg: TrafficConfig) -> tuple[jax.Array, jax.Array]:
+    """Gap ``[]`` and index ``[]`` into ``others [M, 7]`` of the leader of ``box [7]``
+    driving in lane ``lane`` (``lane_leaders``)."""
+    gap, leader = lane_leaders(lane[None], jnp.concatenate([box[None], others]),
+                               jnp.concatenate([jnp.array([False]), others_valid]), lanes, cfg)
+    return gap[0], jnp.maximum(leader[0] - 1, 0)
 
 
 def idm_acceleration(speed, desired, gap, leader_speed, cfg: TrafficConfig) -> jax.Array:
@@ -75,33 +114,38 @@ def idm_acceleration(speed, desired, gap, leader_speed, cfg: TrafficConfig) -> j
     return jnp.clip(accel, -cfg.max_decel, cfg.max_accel)
 
 
-def _with_ego(vehicles: Vehicles, ego_box: jax.Array, ego_speed: jax.Array):
-    """Boxes ``[V + 1, 7]``, speeds along the road ``[V + 1]`` and valid ``[V + 1]`` of the
-    vehicles and the ego (last). The ego may be yawed across the lanes: it enters as its
-    axis-aligned bounding box, moving at its speed along the road (``v cos yaw``)."""
-    c, s = jnp.abs(jnp.cos(ego_box[6])), jnp.abs(jnp.sin(ego_box[6]))
+def _with_ego(vehicles: Vehicles, ego_box: jax.Array, ego_speed: jax.Array, lanes: Lanes):
+    """Boxes ``[V + 1, 7]``, speeds along the lanes ``[V + 1]``, valid ``[V + 1]`` and lanes
+    ``[V + 1]`` of the vehicles and the ego (last, in its nearest lane). The ego may be
+    yawed across the lanes: it enters as its bounding box along that lane's heading,
+    moving at its speed along the lane (``v cos`` of its yaw to the lane)."""
+    ego_lane, _, _, heading = lanes.nearest(ego_box[:2])
+    rel = ego_box[6] - heading
+    c, s = jnp.abs(jnp.cos(rel)), jnp.abs(jnp.sin(rel))
     l, w = ego_box[3], ego_box[4]
-    ego_aabb = ego_box.at[3].set(l * c + w * s).at[4].set(l * s + w * c).at[6].set(0.0)
-    boxes = jnp.concatenate([vehicles.boxes, ego_aabb[None]], 0)
-    speed = jnp.concatenate([vehicles.speed, (ego_speed * jnp.cos(ego_box[6]))[None]])
-    return boxes, speed, jnp.concatenate([vehicles.valid, jnp.array([True])])
+    ego_aligned = ego_box.at[3].set(l * c + w * s).at[4].set(l * s + w * c).at[6].set(heading)
+    boxes = jnp.concatenate([vehicles.boxes, ego_aligned[None]], 0)
+    speed = jnp.concatenate([vehicles.speed, (ego_speed * jnp.cos(rel))[None]])
+    return (boxes, speed, jnp.concatenate([vehicles.valid, jnp.array([True])]),
+            jnp.concatenate([vehicles.lane, ego_lane[None]]))
 
 
-def leaders(vehicles: Vehicles, ego_box: jax.Array, ego_speed: jax.Array, cfg: TrafficConfig):
-    """Gap and speed ``[V]`` of each vehicle's leader, the ego included among the candidates."""
-    others, others_speed, others_valid = _with_ego(vehicles, ego_box, ego_speed)
-    gap, leader = gap_to_leader(vehicles.boxes, others, others_valid, cfg)
+def leaders(vehicles: Vehicles, ego_box: jax.Array, ego_speed: jax.Array, lanes: Lanes, cfg: TrafficConfig):
+    """Gap and speed ``[V]`` of each vehicle's leader in its lane, the ego included among the candidates."""
+    others, others_speed, others_valid, _ = _with_ego(vehicles, ego_box, ego_speed, lanes)
+    gap, leader = lane_leaders(vehicles.lane, others, others_valid, lanes, cfg)
     return gap, others_speed[leader]
 
 
-def initial_speeds(vehicles: Vehicles, ego_box: jax.Array, ego_speed: jax.Array, cfg: TrafficConfig) -> jax.Array:
+def initial_speeds(vehicles: Vehicles, ego_box: jax.Array, ego_speed: jax.Array, lanes: Lanes,
+                   cfg: TrafficConfig) -> jax.Array:
     """Starting speeds ``[V]`` consistent with the headway: the desired speed, capped at
     ``v_lead + (gap - s0) / T`` so that no vehicle starts closing in on a nearer leader
     than it can brake for (leaders are taken at their desired speed; the ego keeps
     ``ego_speed``). The generator's ``ScenarioConfig.traffic_start="headway_cap"``;
     ``equilibrium_speeds`` is the default."""
     leading = vehicles.replace(speed=vehicles.desired_speed)
-    gap, leader_speed = leaders(leading, ego_box, ego_speed, cfg)
+    gap, leader_speed = leaders(leading, ego_box, ego_speed, lanes, cfg)
     cap = leader_speed + jnp.maximum(gap - cfg.min_gap, 0.0) / cfg.time_headway
     return jnp.minimum(vehicles.desired_speed, cap)
 
@@ -125,8 +169,8 @@ def _fastest_without_braking(desired: jax.Array, gap: jax.Array, leader_speed: j
     return jnp.where(desired > 0.0, v, 0.0)
 
 
-def equilibrium_speeds(vehicles: Vehicles, ego_box: jax.Array, ego_desired: jax.Array, cfg: TrafficConfig
-                       ) -> tuple[jax.Array, jax.Array]:
+def equilibrium_speeds(vehicles: Vehicles, ego_box: jax.Array, ego_desired: jax.Array, lanes: Lanes,
+                       cfg: TrafficConfig) -> tuple[jax.Array, jax.Array]:
     """Starting speeds of the vehicles ``[V]`` and the ego ``[]`` in IDM equilibrium,
     the ego included as one more driver with desired speed ``ego_desired``: each takes
     the largest speed up to its desired one at which IDM does not brake (acceleration
@@ -136,9 +180,9 @@ def equilibrium_speeds(vehicles: Vehicles, ego_box: jax.Array, ego_desired: jax.
     brakes at t = 0. Leaders' speeds are
     resolved front to back (a fixed point of ``v_i = fastest(v_leader(i))``, reached
     after at most ``V + 1`` rounds since the speeds only decrease)."""
-    boxes, _, valid = _with_ego(vehicles, ego_box, ego_desired)
+    boxes, _, valid, lane = _with_ego(vehicles, ego_box, ego_desired, lanes)
     desired = jnp.concatenate([vehicles.desired_speed, ego_desired[None]])
-    gap, leader = gap_to_leader(boxes, boxes, valid, cfg)
+    gap, leader = lane_leaders(lane, boxes, valid, lanes, cfg)
 
     def round_(_, speed):
         lead = jnp.where(jnp.isfinite(gap), speed[leader], jnp.inf)
@@ -151,39 +195,47 @@ def equilibrium_speeds(vehicles: Vehicles, ego_box: jax.Array, ego_desired: jax.
     return speed[:-1], speed[-1]
 
 
-def step(vehicles: Vehicles, ego_box: jax.Array, ego_speed: jax.Array, dt: float, cfg: TrafficConfig) -> Vehicles:
+def step(vehicles: Vehicles, ego_box: jax.Array, ego_speed: jax.Array, lanes: Lanes, dt: float,
+         cfg: TrafficConfig) -> Vehicles:
     """Advances every vehicle by ``dt`` seconds along its heading.
 
     Args:
-      vehicles: the traffic (capacity ``V``).
+      vehicles: the traffic (capacity ``V``), each in its lane of ``lanes``.
       ego_box: ``[7]`` the ego box, a possible leader.
       ego_speed: ``[]`` the ego speed.
     """
     if cfg.model == "constant_velocity":
         speed = vehicles.speed
     elif cfg.model == "idm":
-        gap, leader_speed = leaders(vehicles, ego_box, ego_speed, cfg)
+        gap, leader_speed = leaders(vehicles, ego_box, ego_speed, lanes, cfg)
         accel = idm_acceleration(vehicles.speed, vehicles.desired_speed, gap, leader_speed, cfg)
         speed = jnp.maximum(vehicles.speed + accel * dt, 0.0)
     else:
         raise ValueError(f"TrafficConfig.model: unknown traffic model {cfg.model!r}; use 'idm' or 'constant_velocity'")
     mean_speed = 0.5 * (vehicles.speed + speed)
-    heading = _lane_keeping_heading(vehicles, dt, cfg)
+    heading = _lane_keeping_heading(vehicles, lanes, dt, cfg)
     boxes = vehicles.boxes.at[:, 0].add(mean_speed * jnp.cos(heading) * dt).at[:, 1].add(mean_speed * jnp.sin(heading) * dt)
     return vehicles.replace(boxes=boxes.at[:, 6].set(heading), speed=speed)
 
 
-def lane_keeping_target(y: jax.Array, speed: jax.Array, lane_y: jax.Array, preview: float) -> jax.Array:
-    """The heading (rad) from lateral position ``y`` towards a point on the lane centre
-    ``lane_y``, ``preview`` s ahead at ``speed`` (at least 5 m)."""
-    return jnp.arctan2(lane_y - y, jnp.maximum(speed * preview, 5.0))
+def lane_keeping_target(lanes: Lanes, lane: jax.Array, xy: jax.Array, speed: jax.Array, preview: float,
+                        lag: float) -> jax.Array:
+    """The heading (rad) at ``xy [2]`` towards lane ``lane``'s centre line: the lane's
+    heading ``lag`` s ahead at ``speed`` (the heading response's delay fed forward, so
+    that a curve is followed on its centre line) plus ``atan2(-d, lookahead)``, the
+    lookahead ``preview`` s at ``speed`` (at least 5 m). On the straight road this is
+    ``atan2(lane_y - y, lookahead)``."""
+    s, d, _ = lanes.frenet_on(lane, xy)
+    _, ahead = lanes.pose_at(lane, s + speed * lag, jnp.zeros(()))
+    return ahead + jnp.arctan2(-d, jnp.maximum(speed * preview, 5.0))
 
 
-def _lane_keeping_heading(vehicles: Vehicles, dt: float, cfg: TrafficConfig) -> jax.Array:
+def _lane_keeping_heading(vehicles: Vehicles, lanes: Lanes, dt: float, cfg: TrafficConfig) -> jax.Array:
     """Heading ``[V]`` after one step of lane keeping: the yaw relaxes (time constant
     ``tau``) towards ``lane_keeping_target``. Constant-velocity traffic keeps its heading."""
     yaw = vehicles.boxes[:, 6]
     if cfg.model == "constant_velocity":
         return yaw
-    target = lane_keeping_target(vehicles.boxes[:, 1], vehicles.speed, vehicles.lane_y, cfg.lane_keeping_preview)
-    return yaw + (target - yaw) * jnp.minimum(1.0, dt / cfg.lane_keeping_tau)
+    target = jax.vmap(lane_keeping_target, (None, 0, 0, 0, None, None))(
+        lanes, vehicles.lane, vehicles.boxes[:, :2], vehicles.speed, cfg.lane_keeping_preview, cfg.lane_keeping_tau)
+    return yaw + wrap_angle(target - yaw) * jnp.minimum(1.0, dt / cfg.lane_keeping_tau)

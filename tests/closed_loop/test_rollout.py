@@ -21,6 +21,7 @@ from jaxav.closed_loop.perceive import (
     view_points,
 )
 from jaxav.config import load_config
+from jaxav.datatypes import Lanes
 from jaxav.perception import surrogate as S
 from jaxav.perception.metrics import FrameDetections
 from jaxav.perception.model import init_model
@@ -34,6 +35,7 @@ SMALL = dict(max_iterations=40, max_nodes=800, max_path_len=128)
 PU_RRT, CC_RRT = [dataclasses.replace(load_config(f"configs/planner/{n}.py"), **SMALL) for n in ("pu_rrt", "cc_rrt")]
 ENV = env.EnvConfig(max_steps=20)
 ROAD = road_of(ScenarioConfig())  # 4 lanes of 3.6 m
+LANES = Lanes.from_road(ROAD, 4)
 
 
 @pytest.fixture(scope="module")
@@ -94,9 +96,9 @@ def test_tracker_follows_a_straight_path_and_stops_at_the_end_of_a_fallback_path
     path = path.replace(states=path.states.at[:n].set(states), valid=jnp.arange(path.valid.shape[0]) < n)
     ego = jnp.array([0.0, 5.0, 0.05, 8.0])  # 0.4 m to the right, yawed a little
     for stop in (False, True):
-        x, errors, xs = ego, cl.track(ego, path, 0, jnp.asarray(stop), jnp.zeros(2), ROAD.lane_center(1), cfg)[1], []
+        x, errors, xs = ego, cl.track(ego, path, 0, jnp.asarray(stop), jnp.zeros(2), 1, LANES, cfg)[1], []
         for k in range(60):
-            u, errors = cl.track(x, path, k, jnp.asarray(stop), errors, ROAD.lane_center(1), cfg)
+            u, errors = cl.track(x, path, k, jnp.asarray(stop), errors, 1, LANES, cfg)
             x = env.dynamics.step(x, u, 0.1, cfg.planner.vehicle)
             xs.append(np.asarray(x))
         xs = np.array(xs)
@@ -122,9 +124,9 @@ def test_tracker_keeps_the_speeds_and_timing_of_a_braking_plan():
     path = path.replace(states=path.states.at[:n].set(jnp.stack(states)), valid=jnp.arange(path.valid.shape[0]) < n,
                         time=path.time.at[:n].set(0.1 * jnp.arange(n)))
     ego = jnp.array([0.3, 5.4, 0.0, 8.7])  # 0.3 m ahead of the plan and 0.3 m/s slower
-    errors, got = cl.track(ego, path, 0, jnp.asarray(False), jnp.zeros(2), ROAD.lane_center(1), cfg)[1], []
+    errors, got = cl.track(ego, path, 0, jnp.asarray(False), jnp.zeros(2), 1, LANES, cfg)[1], []
     for k in range(n - 1):
-        u, errors = cl.track(ego, path, k, jnp.asarray(False), errors, ROAD.lane_center(1), cfg)
+        u, errors = cl.track(ego, path, k, jnp.asarray(False), errors, 1, LANES, cfg)
         ego = env.dynamics.step(ego, u, 0.1, cfg.planner.vehicle)
         got.append(np.asarray(ego))
     got, want = np.array(got), np.asarray(jnp.stack(states[1:]))
@@ -300,7 +302,7 @@ def test_wilson_interval_matches_scipy(k, n):
 ])
 def test_fault_of_names_the_kind_of_collision(where, ego_yaw, kept_lane, want):
     sc = sample(jax.random.key(5), ScenarioConfig(num_vehicles=(0, 0)))
-    lane_y = float(sc.road.lane_center(1))
+    lane_y = float(ROAD.lane_center(1))
     ego = jnp.array([0.0, lane_y + (0.0 if kept_lane else 0.8), ego_yaw, 5.0])
     c, s = np.cos(ego_yaw), np.sin(ego_yaw)
     centre = np.asarray(ego[:2]) + [c * where[0] - s * where[1], s * where[0] + c * where[1]]

@@ -3,11 +3,15 @@
 import jax.numpy as jnp
 import pytest
 
-from jaxav.datatypes import DrivableArea, Road, belief_from_boxes
+from jaxav.datatypes import DrivableArea, Lanes, Road, belief_from_boxes
 from jaxav.planning import PlannerConfig
 from jaxav.planning.types import Problem
 
 LANE = 3.6
+
+
+ROAD = Road(lane_width=jnp.asarray(LANE), num_lanes=jnp.asarray(4, jnp.int32), x_min=jnp.asarray(-30.0),
+            x_max=jnp.asarray(90.0))  # the road of make_problem
 
 
 def make_problem(cars=(), ego=(0.0, 1.5 * LANE, 0.0, 8.0), goal=(38.0, 2.5 * LANE), capacity=6,
@@ -17,8 +21,7 @@ def make_problem(cars=(), ego=(0.0, 1.5 * LANE, 0.0, 8.0), goal=(38.0, 2.5 * LAN
     boxes = jnp.array([[x, (lane + 0.5) * LANE, 0.75, 4.0, 1.7, 1.5, 0.0] for x, lane, _ in cars]
                       or jnp.zeros((0, 7)), jnp.float32).reshape(-1, 7)
     speed = jnp.array([s for _, _, s in cars], jnp.float32)
-    road = Road(lane_width=jnp.asarray(LANE), num_lanes=jnp.asarray(4, jnp.int32), x_min=jnp.asarray(-30.0),
-                x_max=jnp.asarray(90.0))
+    road = ROAD
     return Problem(
         ego_state=jnp.array(ego, jnp.float32),
         ego_cov=jnp.asarray(cfg.initial_cov, jnp.float32),
@@ -28,7 +31,7 @@ def make_problem(cars=(), ego=(0.0, 1.5 * LANE, 0.0, 8.0), goal=(38.0, 2.5 * LAN
         risk_bound=jnp.asarray(1.0 - cfg.p_safe, jnp.float32),
         area=DrivableArea.from_road(road),
         obstacles=belief_from_boxes(boxes, speed, jnp.ones(len(cars), bool), capacity, position_std, extent_std),
-        road=road,
+        lanes=Lanes.from_road(road, 4),
     )
 
 

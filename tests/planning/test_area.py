@@ -209,8 +209,8 @@ def test_l_crossing_plans_reach_the_goal_and_stay_in_the_area(crossing):
 def test_a_map_problem_has_no_lanes_for_the_closed_loop_stop():
     cfg = load_config(REPO / "configs" / "planner" / "pu_rrt.py")
     problem = load_scene(L_CROSSING, cfg)
-    assert problem.road is None
-    with pytest.raises(ValueError, match="road = None"):
+    assert problem.lanes is None
+    with pytest.raises(ValueError, match="lanes = None"):
         stopping.choose_stop_lane(problem.ego_state, problem.ego_cov, jnp.asarray(0.0), problem, cfg)
 
 

@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 from scipy import optimize
 
-from jaxav.datatypes import belief_from_boxes
+from jaxav.datatypes import Lanes, Road, belief_from_boxes
 from jaxav.planning import PlannerConfig, prediction, risk
 from jaxav.sim import traffic
 from jaxav.sim.scenario import Vehicles
@@ -17,6 +17,8 @@ FAR_EGO = jnp.array([-500.0, -500.0, 0.75, 4.5, 1.8, 1.5, 0.0])
 # A stopped car, two cars closing in on it in one lane, a free car in the next lane.
 X = [60.0, 30.0, 10.0, 20.0]
 Y = [1.75, 1.75, 1.75, 5.25]
+LANES = Lanes.from_road(Road(lane_width=jnp.asarray(3.5), num_lanes=jnp.asarray(2, jnp.int32),
+                             x_min=jnp.asarray(-1000.0), x_max=jnp.asarray(1000.0)), 2)  # the lanes of Y
 SPEED = [0.0, 8.0, 8.0, 10.0]
 
 
@@ -60,8 +62,8 @@ def test_idm_prediction_follows_the_worlds_traffic():
     gap, lead = traffic.gap_to_leader(boxes, boxes, jnp.ones(n, bool), idm)
     desired = prediction.set_speeds(speed, gap, speed[lead], idm)
     world = Vehicles(boxes=boxes, speed=speed, desired_speed=desired, lane=jnp.array([0, 0, 0, 1]),
-                     lane_y=jnp.array(Y), stopped=speed == 0.0, valid=jnp.ones(n, bool))
-    step = jax.jit(lambda v: traffic.step(v, FAR_EGO, jnp.array(0.0), CFG.prediction_dt, idm))
+                     stopped=speed == 0.0, valid=jnp.ones(n, bool))
+    step = jax.jit(lambda v: traffic.step(v, FAR_EGO, jnp.array(0.0), LANES, CFG.prediction_dt, idm))
     for i in range(1, CFG.prediction_steps + 1):
         world = step(world)
         t = i * CFG.prediction_dt

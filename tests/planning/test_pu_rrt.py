@@ -28,7 +28,7 @@ from jaxav.planning import (
 )
 from jaxav.planning.baseline import BaselinePlanner
 from jaxav.planning.pu_rrt import extract_path, sample_targets, select_path
-from tests.planning.conftest import LANE_CHANGE, make_problem
+from tests.planning.conftest import LANE_CHANGE, ROAD, make_problem
 
 CONFIGS = pathlib.Path(__file__).parents[2] / "configs" / "planner"
 CFG = PlannerConfig()
@@ -67,7 +67,7 @@ def waypoint_checks(problem, path, cfg):
         overlap = jax.vmap(lambda b: bev_boxes_overlap(ego, b))(boxes) & keep
         stop_r, stop_ok = (stopping.stop_checks(state, cov, time, half, problem, s_j, keep, cfg, predicted)
                            if cfg.stop_check else (jnp.zeros((2, 1)), jnp.ones(2, bool)))
-        return {"risk": r, "hit": hit, "road": problem.road.contains(state[:3], half), "overlap": overlap.any(),
+        return {"risk": r, "hit": hit, "road": ROAD.contains(state[:3], half), "overlap": overlap.any(),
                 "stop_risk": stop_r.max(-1), "stop_ok": stop_ok}  # [2] each: the stops to the two lanes
 
     prev = jnp.concatenate([path.states[:1], path.states[:-1]])
@@ -192,7 +192,7 @@ def test_start_in_collision_is_reported_with_the_start_as_the_only_waypoint(plan
 
 def _bad_inputs(base):
     """One problem per requirement of ``problem_checks``, each violating only it."""
-    obs, road = base.obstacles, base.road
+    obs, lanes = base.obstacles, base.lanes
 
     def obstacle(**fields):
         return base.replace(obstacles=obs.replace(**fields))
@@ -205,8 +205,8 @@ def _bad_inputs(base):
         "risk_bound": base.replace(risk_bound=jnp.asarray(1.5)),  # 1 - p_safe must be a probability
         "goal_radius": base.replace(goal_radius=jnp.asarray(0.0)),
         "ego_half_extent": base.replace(ego_half_extent=jnp.array([2.25, -0.9])),
-        "road.lane_width": base.replace(road=road.replace(lane_width=jnp.asarray(-3.6))),
-        "road.num_lanes": base.replace(road=road.replace(num_lanes=jnp.asarray(0, jnp.int32))),
+        "lanes.width": base.replace(lanes=lanes.replace(width=lanes.width.at[1].set(-3.6))),
+        "lanes.valid": base.replace(lanes=lanes.replace(valid=jnp.zeros_like(lanes.valid))),
         "area.bounds": base.replace(area=base.area.replace(bounds=base.area.bounds.at[2].set(-40.0))),
         "obstacles.half_extent": obstacle(half_extent=obs.half_extent.at[0].set(jnp.array([-2.0, 0.85]))),
         "obstacles.extent_std": obstacle(extent_std=obs.extent_std.at[2, 1].set(-0.1)),

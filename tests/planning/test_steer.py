@@ -11,7 +11,7 @@ from jaxav.planning import PlannerConfig, risk
 from jaxav.planning.steer import control, extend, node_checks, on_selected, step_with_covariance, tracking_errors
 from jaxav.planning.tree import StartNodes
 from jaxav.sim import dynamics
-from tests.planning.conftest import make_problem
+from tests.planning.conftest import ROAD, make_problem
 
 CFG = PlannerConfig()
 
@@ -134,7 +134,7 @@ def test_kept_prefix_is_feasible_and_consecutive():
             n = int(b.length[lane])
             np.testing.assert_allclose(np.diff(np.asarray(b.time[lane, :n])), CFG.dt, atol=1e-5)
             r, hit = checks(b.state[lane, :n], b.cov[lane, :n], b.time[lane, :n])
-            road = jax.vmap(lambda p: problem.road.contains(p[:3], problem.ego_half_extent))(b.state[lane, :n])
+            road = jax.vmap(lambda p: ROAD.contains(p[:3], problem.ego_half_extent))(b.state[lane, :n])
             assert bool(jnp.all(r < 1 - CFG.p_safe)) and not bool(hit.any()) and bool(road.all())
             np.testing.assert_allclose(r, b.risk[lane, :n], rtol=1e-4, atol=1e-6)
     assert int(live) < int(lane_steps) or int(lane_steps) == 0

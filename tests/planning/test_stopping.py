@@ -7,8 +7,8 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 import numpy as np
-import pytest
 
+from jaxav.datatypes import Lanes
 from jaxav.planning import PlannerConfig, risk, steer, stopping
 from jaxav.sim import dynamics
 from tests.planning.conftest import LANE, make_problem
@@ -33,7 +33,7 @@ def _checks(problem, state, cfg=CFG):
 
 def test_a_straight_stop_covers_the_braking_distance_exactly():
     state = jnp.array([0.0, 1.5 * LANE, 0.0, 12.0])
-    poses, times = stopping.stop_poses(state, 1.5 * LANE, CFG)
+    poses, times = stopping.stop_poses(state, make_problem().lanes, 1, CFG)
     d = 12.0**2 / (2 * CFG.stop_decel)
     np.testing.assert_allclose(poses[-2], [d, 1.5 * LANE, 0.0], atol=1e-4)
     np.testing.assert_allclose(times[-2], 12.0 / CFG.stop_decel, rtol=1e-6)
@@ -46,12 +46,13 @@ def test_the_stop_law_driven_at_0_1_s_ends_near_the_checked_rest_pose_back_in_on
     the executed law (0.1 s bicycle steps) turns back towards the centre line of the lane
     holding the ego and comes to rest where the coarse check says."""
     state = jnp.array([0.0, 1.5 * LANE + 1.4, 0.2, 10.0])
-    lane_y = stopping.stop_lanes(state, make_problem().road)[0]
-    assert float(lane_y) == pytest.approx(1.5 * LANE)
+    lanes = make_problem().lanes
+    lane = stopping.stop_lanes(state, lanes)[0]
+    assert int(lane) == 1
     x = state
     for _ in range(60):
-        x = dynamics.step(x, stopping.stop_control(x, lane_y, CFG), 0.1, CFG.vehicle)
-    poses, _ = stopping.stop_poses(state, lane_y, CFG)
+        x = dynamics.step(x, stopping.stop_control(x, lanes, lane, CFG), 0.1, CFG.vehicle)
+    poses, _ = stopping.stop_poses(state, lanes, lane, CFG)
     assert float(x[3]) == 0.0
     assert abs(float(x[2])) < 0.2 and float(x[1]) < 1.5 * LANE + 1.4 + 10.0 * np.sin(0.2)  # turned back
     np.testing.assert_allclose(poses[-1, :2], x[:2], atol=0.6)
@@ -66,8 +67,9 @@ def test_the_checked_poses_are_the_continuous_stop_within_half_a_metre():
     rng = np.random.default_rng(0)
     n = 64
     states = np.stack([np.zeros(n), rng.uniform(-2.5, 2.5, n), rng.uniform(-0.4, 0.4, n), rng.uniform(1, 16, n)], -1)
-    poses = np.asarray(jax.jit(jax.vmap(lambda s: stopping.stop_poses(s, 0.0, CFG)[0]))(jnp.asarray(states,
-                                                                                                  jnp.float32)))
+    centre = Lanes.from_polylines([[(-100.0, 0.0), (200.0, 0.0)]], [LANE])  # a lane centred on y = 0
+    poses = np.asarray(jax.jit(jax.vmap(lambda s: stopping.stop_poses(s, centre, 0, CFG)[0]))(
+        jnp.asarray(states, jnp.float32)))
     h, vp = 2e-3, CFG.vehicle
     errors = []
     for state, checked in zip(states, poses):
@@ -92,11 +94,11 @@ def test_the_checked_poses_are_the_continuous_stop_within_half_a_metre():
 
 
 def test_stop_lanes_are_the_lane_of_the_centre_then_the_one_across_the_nearer_line():
-    road = make_problem().road
-    for y, want in ((1.5 * LANE + 0.3, (1.5, 2.5)), (1.5 * LANE - 0.3, (1.5, 0.5)), (0.2, (0.5, 0.5)),
-                    (4 * LANE - 0.2, (3.5, 3.5)), (1.0 * LANE + 0.05, (1.5, 0.5))):
-        got = stopping.stop_lanes(jnp.array([0.0, y, 0.0, 10.0]), road)
-        np.testing.assert_allclose(got, np.array(want) * LANE, err_msg=str(y))
+    lanes = make_problem().lanes
+    for y, want in ((1.5 * LANE + 0.3, (1, 2)), (1.5 * LANE - 0.3, (1, 0)), (0.2, (0, 0)),
+                    (4 * LANE - 0.2, (3, 3)), (1.0 * LANE + 0.05, (1, 0))):
+        got = stopping.stop_lanes(jnp.array([0.0, y, 0.0, 10.0]), lanes)
+        np.testing.assert_array_equal(got, want, err_msg=str(y))
 
 
 def test_a_stop_that_has_just_crossed_into_a_blocked_lane_turns_back():
@@ -109,10 +111,10 @@ def test_a_stop_that_has_just_crossed_into_a_blocked_lane_turns_back():
     r, ok = _both(blocked, state)
     assert not bool(ok[0]) and bool(ok[1]) and float(r[1].max()) < 1 - CFG.p_safe
     def chosen(problem):
-        return float(stopping.choose_stop_lane(jnp.asarray(state), problem.ego_cov, 0.0, problem, CFG))
+        return int(stopping.choose_stop_lane(jnp.asarray(state), problem.ego_cov, 0.0, problem, CFG))
 
-    assert chosen(blocked) == pytest.approx(1.5 * LANE)
-    assert chosen(make_problem()) == pytest.approx(0.5 * LANE)
+    assert chosen(blocked) == 1
+    assert chosen(make_problem()) == 0
 
 
 def test_when_neither_stop_is_free_the_one_that_hits_less_surely_is_driven():
@@ -121,12 +123,12 @@ def test_when_neither_stop_is_free_the_one_that_hits_less_surely_is_driven():
     (the lower largest risk), whichever lane holds the centre, not the lane of the
     centre by default."""
     state = (0.0, 1.0 * LANE - 0.1, -0.1, 10.0)  # centre in lane 0, across the line from lane 1
-    for near, far, want in ((0, 1, 1.5), (1, 0, 0.5)):
+    for near, far, want in ((0, 1, 1), (1, 0, 0)):
         problem = make_problem([(6.0 + 4.25, near, 0.0), (10.0 + 4.25, far, 0.0)])
         r, ok = _both(problem, state)
         assert not bool(ok.any())
-        got = float(stopping.choose_stop_lane(jnp.asarray(state), problem.ego_cov, 0.0, problem, CFG))
-        assert got == pytest.approx(want * LANE), (near, far)
+        got = int(stopping.choose_stop_lane(jnp.asarray(state), problem.ego_cov, 0.0, problem, CFG))
+        assert got == want, (near, far)
 
 
 def test_a_car_seen_late_is_braked_for_in_lane_when_the_driven_braking_stops_in_time():
@@ -141,8 +143,8 @@ def test_a_car_seen_late_is_braked_for_in_lane_when_the_driven_braking_stops_in_
     assert 13.0**2 / (2 * CFG.stop_decel) > gap > 13.0**2 / (2 * 6.0)
     assert not bool(_both(problem, state)[1].any())
     assert bool(_both(problem, state, dataclasses.replace(CFG, stop_decel=6.0))[1][0])
-    got = float(stopping.choose_stop_lane(jnp.asarray(state), problem.ego_cov, 0.0, problem, CFG, driven_decel=6.0))
-    assert got == pytest.approx(1.5 * LANE)
+    got = int(stopping.choose_stop_lane(jnp.asarray(state), problem.ego_cov, 0.0, problem, CFG, driven_decel=6.0))
+    assert got == 1
 
 
 def test_a_stopped_car_within_the_braking_distance_fails_the_check_and_beyond_it_passes():
@@ -167,7 +169,7 @@ def test_a_stopped_car_just_ahead_of_a_fast_node_is_not_jumped_over_by_the_check
         assert not bool(_checks(problem, state)[1]), x
     assert bool(_checks(make_problem([(5.5, 1, 0.0)]), state, times_only)[1])  # the check before: jumped over
     d = 13.0**2 / (2 * CFG.stop_decel)
-    poses, _ = stopping.stop_poses(jnp.asarray(state), 1.5 * LANE, CFG)
+    poses, _ = stopping.stop_poses(jnp.asarray(state), make_problem().lanes, 1, CFG)
     assert np.max(np.diff(np.concatenate([[0.0], np.asarray(poses[:, 0])]))) <= d / CFG.stop_distance_points + 1e-3
 
 

@@ -16,7 +16,7 @@ def _boxed_in(gap_ahead: float, sides: bool):
     with ``sides``, stopped cars beside that one in lanes 0 and 2 (a wall across the road
     but lane 3)."""
     sc = sample(jax.random.key(0), ScenarioConfig(num_vehicles=(0, 0), traffic_start="headway_cap"))
-    lane_y = sc.road.lane_center(jnp.arange(3))
+    lane_y = (jnp.arange(3) + 0.5) * 3.6  # the lane centres
     x = jnp.full(3, 0.5 * 4.5 + gap_ahead + 2.0)
     boxes = sc.vehicles.boxes.at[:3].set(jnp.stack([x, lane_y[jnp.array([1, 0, 2])], jnp.full(3, 0.8),
                                                      jnp.full(3, 4.0), jnp.full(3, 1.7), jnp.full(3, 1.5),

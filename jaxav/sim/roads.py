@@ -1,0 +1,100 @@
+"""The roads of the scenario families: lane centre lines (``Lanes``) and the drivable area
+(``DrivableArea``) of one road, built in JAX (jittable, vmappable over a random radius).
+
+Every road is the straight road of ``ScenarioConfig`` (``num_lanes`` lanes of
+``lane_width``, from ``-road_behind`` to ``road_ahead`` along its length, ``y = 0`` at its
+right edge) bent along a circle of signed curvature ``k`` (left turns positive): the
+point ``(u, y)`` of the straight road lies at
+
+    ``p(u, y) = (sin(k u) (1/k - y), 1/k - cos(k u) (1/k - y))``, heading ``k u``,
+
+so that ``k = 0`` is the straight road itself and the ego's start ``(0, y)`` is the same
+pose on every road. The bend is sampled at vertices at most ``curve_segment`` m apart
+(one of them at ``u = 0``): the road IS that polygon strip, its lanes the polylines
+through the same vertices (a chord's sagitta is ``segment^2 / 8 R``, 8 cm at 10 m and R =
+150 m), so the area, the lanes and the world agree exactly.
+
+The area is the road's bounding box less ``2 N + 2`` convex keep-out quadrilaterals: per
+segment one beyond each edge between the two vertices' normals (they meet at the
+circle's centre on the inner side, which makes that one a triangle; on the outer side
+and on a straight road they reach past the box), and one beyond each end of the road.
+The quadrilaterals and the road's own segments tile the plane while the road turns by
+less than pi (``ScenarioConfig`` keeps it below pi / 2).
+"""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxav.datatypes import DrivableArea, Lanes
+
+
+def vertex_u(road_behind: float, road_ahead: float, segment: float) -> np.ndarray:
+    """``[N + 1]`` the positions ``u`` along the straight road of the bend's vertices, at
+    most ``segment`` m apart, one at ``u = 0`` (the ego's start)."""
+    behind, ahead = max(1, math.ceil(road_behind / segment)), max(1, math.ceil(road_ahead / segment))
+    return np.concatenate([np.linspace(-road_behind, 0.0, behind + 1), np.linspace(0.0, road_ahead, ahead + 1)[1:]])
+
+
+def start_vertex(road_behind: float, segment: float) -> int:
+    """The index of the vertex at ``u = 0`` in ``vertex_u``."""
+    return max(1, math.ceil(road_behind / segment))
+
+
+def bend(u: jax.Array, y: jax.Array, curvature: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """``xy [..., 2]`` and heading ``[...]`` of the straight road's point ``(u, y)`` on the
+    road bent with ``curvature`` (module docstring), written with ``sinc`` so that a
+    curvature of 0 is exact."""
+    turn = curvature * u
+    along = u * jnp.sinc(turn / jnp.pi)  # sin(k u) / k
+    across = u * jnp.sin(0.5 * turn) * jnp.sinc(0.5 * turn / jnp.pi)  # (1 - cos(k u)) / k
+    x = along - y * jnp.sin(turn)
+    return jnp.stack([x, across + y * jnp.cos(turn)], -1), turn
+
+
+def lanes_and_area(u: np.ndarray, num_lanes: int, lane_width: float, curvature: jax.Array
+                   ) -> tuple[Lanes, DrivableArea]:
+    """The lanes (``num_lanes`` polylines through the vertices ``u [N + 1]``) and the
+    drivable area of the road bent with ``curvature`` (module docstring)."""
+    width = num_lanes * lane_width
+    far = 2.0 * (float(u[-1] - u[0]) + width)  # past the bounding box from anywhere on the road
+    u = jnp.asarray(u, jnp.float32)
+    centre_y = (jnp.arange(num_lanes, dtype=jnp.float32) + 0.5) * lane_width
+    points, _ = bend(u[None, :], centre_y[:, None], curvature)  # [L, N + 1, 2]
+    arc = jnp.concatenate([jnp.zeros((num_lanes, 1)),
+                           jnp.cumsum(jnp.sqrt(jnp.sum(jnp.diff(points, axis=1) ** 2, -1)), 1)], 1)
+    lanes = Lanes(points=points, arc=arc, width=jnp.full(num_lanes, lane_width, jnp.float32),
+                  valid=jnp.ones(num_lanes, bool))
+
+    right, heading = bend(u, jnp.zeros_like(u), curvature)  # [N + 1, 2] the edge y = 0
+    left, _ = bend(u, jnp.full_like(u, width), curvature)  # the edge y = width
+    normal = jnp.stack([-jnp.sin(heading), jnp.cos(heading)], -1)  # [N + 1, 2] to the left
+    tangent = jnp.stack([jnp.cos(heading), jnp.sin(heading)], -1)
+    centre_y_signed = 1.0 / curvature  # lateral position of the circle's centre (inf when straight)
+
+    def beyond(edge, side, edge_y):  # [N, 4, 2]: per segment, the quad beyond the edge, to the centre at most
+        to_centre = jnp.abs(centre_y_signed - edge_y)
+        at_centre = (side * (centre_y_signed - edge_y) > 0.0) & (to_centre < far)
+        out = jnp.where(at_centre, jnp.stack([0.0, centre_y_signed]), edge + side * far * normal)
+        return jnp.stack([edge[:-1], edge[1:], out[1:], out[:-1]], 1)
+
+    def cap(i, back):  # [1, 4, 2]: the rectangle beyond the road's end at vertex i
+        a, b = right[i] - far * normal[i], left[i] + far * normal[i]
+        t = -far * tangent[i] if back else far * tangent[i]
+        return jnp.stack([a, b, b + t, a + t])[None]
+
+    quads = jnp.concatenate([beyond(right, -1.0, 0.0), beyond(left, 1.0, width), cap(0, True), cap(-1, False)])
+    road = jnp.concatenate([right, left])
+    bounds = jnp.concatenate([jnp.min(road, 0), jnp.max(road, 0)])
+    return lanes, DrivableArea.from_convex(bounds, quads, jnp.ones(quads.shape[0], bool))
+
+
+def curvature_of(key: jax.Array, radius: tuple[float, float]) -> jax.Array:
+    """``[]`` 1/m: a curvature of random sign whose radius is uniform in ``radius``."""
+    k_sign, k_radius = jax.random.split(key)
+    r = jax.random.uniform(k_radius, (), minval=radius[0], maxval=radius[1])
+    return jnp.where(jax.random.bernoulli(k_sign), 1.0, -1.0) / r
