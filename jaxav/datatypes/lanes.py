@@ -123,7 +123,14 @@ def lane_direction(points: jax.Array, arc: jax.Array, xy: jax.Array
     the segment's direction with the offset), and the segment's direction. Before the
     first point and past the last the line goes on straight (``s`` below 0 or above the
     length, ``d`` the offset from that extension), as ``pose_at`` has it. (No arctangent:
-    the planner's stop steers with it in its inner loop.)"""
+    the planner's stop steers with it in its inner loop; so does the closed form of a lane
+    of one segment, the straight road's, which needs no search.)"""
+    if points.shape[0] == 2:
+        seg = points[1] - points[0]
+        norm = jnp.sqrt(jnp.maximum(jnp.sum(seg**2), 1e-24))
+        ux, uy = seg[0] / norm, seg[1] / norm
+        rx, ry = xy[0] - points[0, 0], xy[1] - points[0, 1]
+        return arc[0] + ux * rx + uy * ry, ux * ry - uy * rx, ux, uy
     a, b = points[:-1], points[1:]  # [P - 1, 2]
     seg = b - a
     length2 = jnp.sum(seg**2, -1)
