@@ -8,7 +8,7 @@ planner did not make itself: the ego's footprint at every waypoint and at
 ``--between`` poses interpolated between consecutive waypoints lies in the drivable
 area and overlaps no obstacle's nominal box (``DrivableArea.check``,
 ``geometry.bev_boxes_overlap``). Writes ``map.json`` and ``map.png`` (one plan's tree
-and path per planner, every trial's path beside it, the map's lanes dashed) to
+and path per planner, every trial's path beside it, the lanes it planned with dashed) to
 ``--out``.
 """
 
@@ -26,7 +26,7 @@ import numpy as np
 from jaxav import files
 from jaxav.config import ConfigError, apply_overrides, load_config
 from jaxav.geometry import bev_boxes_overlap, wrap_angle
-from jaxav.planning import (MapError, PlannerConfig, PlanResult, ProblemError, load_lanes, load_scene,
+from jaxav.planning import (MapError, PlannerConfig, PlanResult, ProblemError, load_scene,
                             make_batch_planner, validate_problem)
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
@@ -66,11 +66,12 @@ def path_violations(problem, path, between: int) -> tuple[jax.Array, jax.Array, 
     return jnp.sum(mask), jnp.sum(mask & ~inside), jnp.sum(mask & overlap)
 
 
-def evaluate(map_path: str, cfg: PlannerConfig, trials: int, between: int, seed: int) -> tuple[dict, tuple]:
+def evaluate(map_path: str, cfg: PlannerConfig, trials: int, between: int, seed: int,
+             with_lanes: bool = False) -> tuple[dict, tuple]:
     """One planner on the map's scene: the summary, and (problem, first result, paths) to draw."""
     from jaxav.closed_loop.outcomes import proportion
 
-    problem = load_scene(map_path, cfg)
+    problem = load_scene(map_path, cfg, with_lanes=with_lanes)
     validate_problem(problem)
     batch = jax.tree.map(lambda x: jnp.broadcast_to(x, (trials,) + x.shape), problem)
     keys = jax.random.split(jax.random.key(seed), trials)
@@ -116,16 +117,13 @@ def format_table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def save_figure(path: pathlib.Path, drawn: list[tuple], names: list[str], lanes=None) -> None:
+def save_figure(path: pathlib.Path, drawn: list[tuple], names: list[str]) -> None:
     from jaxav.planning.figures import plot_plan, plt
-    from jaxav.sim.figures import draw_lanes
     from jaxav.sim.figures import save_figure as save
 
     fig, axes = plt.subplots(1, len(drawn), figsize=(6 * len(drawn), 6), squeeze=False)
     for ax, (problem, first, paths, cfg), name in zip(axes[0], drawn, names):
         plot_plan(ax, problem, first, cfg, title=f"{name}: trial 0 (tree, path) and all {len(paths)} trials' paths")
-        if lanes is not None:
-            draw_lanes(ax, lanes)
         for states in paths:
             ax.plot(states[:, 0], states[:, 1], color="tab:orange", lw=0.5, alpha=0.4, zorder=3)
     save(fig, path)
@@ -140,29 +138,30 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--trials", type=int, default=100, help="plans per planner (sampling keys)")
     parser.add_argument("--between", type=int, default=10, help="poses checked between consecutive waypoints")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--lanes", action="store_true",
+                        help="plan with the map's lanes: the stops steer back to them (default: they hold the wheel "
+                             "or straighten it)")
     parser.add_argument("--out", default="out/map", help="folder for map.json and map.png")
     args = parser.parse_args(argv)
     if args.trials < 1 or args.between < 0:
         parser.error(f"--trials={args.trials} must be positive and --between={args.between} not negative")
-    try:
-        lanes = load_lanes(args.map)
-    except MapError as e:
-        parser.error(str(e))
     out = files.output_dir(args.out, "--out")
     rows, drawn = [], []
     for planner in args.planners:
         try:
             cfg = apply_overrides(load_config(planner, PlannerConfig), args.set)
-            summary, (problem, first, paths) = evaluate(args.map, cfg, args.trials, args.between, args.seed)
+            summary, (problem, first, paths) = evaluate(args.map, cfg, args.trials, args.between, args.seed,
+                                                       args.lanes)
         except (ConfigError, MapError, ProblemError) as e:
             parser.error(str(e))
         rows.append({"config": planner, **summary})
         drawn.append((problem, first, paths, cfg))
         print(f"{cfg.name}: {summary['status']} in {summary['plan_ms_mean']:.0f} ms / plan", flush=True)
     record = {"map": args.map, "trials": args.trials, "between": args.between, "seed": args.seed,
+              "lanes": args.lanes,
               "device": str(jax.devices()[0]), "planners": rows}
     files.atomic_write(out / "map.json", (json.dumps(record, indent=2) + "\n").encode())
-    save_figure(out / "map.png", drawn, [r["planner"] for r in rows], lanes)
+    save_figure(out / "map.png", drawn, [r["planner"] for r in rows])
     table = format_table(rows)
     files.atomic_write(out / "map.md", (table + "\n").encode())
     print(table)

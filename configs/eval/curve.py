@@ -1,8 +1,11 @@
 """The curved-road sets (``python -m eval --config configs/eval/curve.py``): the traffic of
 t1-t4 (``default.py``) on the same road bent along a circle of radius 150-400 m, turning
 left or right (``ScenarioConfig.family="curve"``, ``jaxav.sim.roads``), named c1-c4; the
-three planners on 1024 episodes each with the perception surrogate, as the sweep's
-Table I (``sweep.py``) for the highway."""
+three planners with the perception surrogate, as the sweep's Table I (``sweep.py``) for
+the highway, on 256 episodes per set. The planners hold their stops to the road at the
+checked poses (``PlannerConfig.stop_area_poses="checked"``, as on the straight road):
+at every integration pose a plan takes 2.6x as long on these 26-polygon areas, and the
+loop's off-road rate measures what the coarser check lets through."""
 
 import dataclasses
 import pathlib
@@ -16,4 +19,5 @@ SWEEP = pathlib.Path(__file__).resolve().parent / "sweep.py"
 def get_config():
     cfg = load_config(SWEEP)
     sets = tuple(ScenarioSet("c" + s.name[1:], dataclasses.replace(s.scenario, family="curve")) for s in cfg.sets)
-    return dataclasses.replace(cfg, sets=sets, p_safe_sweep=(), p_safe_set="")
+    planners = tuple(dataclasses.replace(p, stop_area_poses="checked") for p in cfg.planners)
+    return dataclasses.replace(cfg, sets=sets, planners=planners, episodes=256, p_safe_sweep=(), p_safe_set="")

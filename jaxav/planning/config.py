@@ -86,6 +86,9 @@ class PlannerConfig:
     stop_decel: float = 4.0  # m/s^2, braking of the stopping manoeuvre
     stop_points: int = 3  # poses checked along the manoeuvre every 1/stop_points of its duration, ...
     stop_distance_points: int = 4  # ... and every 1/stop_distance_points of its distance (the rest pose once)
+    stop_area_poses: str = "every"  # where a stop is held to an area with keep-out polygons: "every" integration
+    # pose (a junction's corners), or the "checked" poses only, as on the straight road (a curved road's smooth
+    # edges: 2.6x faster plans there, and the loop's off-road rate says what it misses; configs/eval/curve.py)
     stop_gain: float = 1.0  # rad steer per rad heading error towards the nearest lane centre
     stop_preview: float = 0.7  # s of look-ahead of that heading (at least 5 m)
     follower_decel: float = 4.0  # m/s^2 a vehicle behind in the ego's lane is assumed to brake with for a stop
@@ -118,6 +121,7 @@ class PlannerConfig:
             (self.stop_points > 0, "stop_points", "must be positive"),
             (self.stop_batch > 0, "stop_batch", "must be positive"),
             (self.stop_distance_points > 0, "stop_distance_points", "must be positive"),
+            (self.stop_area_poses in ("every", "checked"), "stop_area_poses", "must be 'every' or 'checked'"),
             (self.follower_decel > 0.0, "follower_decel", "must be positive"),
             (self.leader_decel is None or self.leader_decel > 0.0, "leader_decel", "must be positive or None"),
         ])

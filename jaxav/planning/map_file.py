@@ -23,10 +23,12 @@ The drivable area is ``bounds`` less the union of the ``keep_out`` polygons, eac
 convex, in either orientation (``jaxav.datatypes.DrivableArea``: an area that is not
 convex outside is cut into convex keep-out pieces). ``lanes`` (optional) are the lane
 centre lines as polylines in driving direction (``jaxav.datatypes.Lanes``, Frenet
-coordinates; read by ``load_lanes`` and drawn, not yet planned on). ``scene`` is
-optional; a scene
-has no lanes (``Problem.lanes`` is None), so its stop check brakes with the wheel held
-or straight (``stopping.stop_control``).
+coordinates; ``load_lanes``). ``scene`` is optional. Its problem (``load_scene``) has no
+lanes by default, so its stops brake with the wheel held or straight
+(``stopping.stop_control``); with ``with_lanes=True`` they steer back to the file's
+nearest lanes running the ego's way (``stopping.stop_lanes``), which on the narrow L
+crossing, where the passage leaves the lane past a parked car, fails every plan
+(README, "Roads that are not straight").
 Every error is a ``MapError`` naming the file, the field and the value.
 """
 
@@ -75,10 +77,12 @@ def load_lanes(path: str | pathlib.Path, capacity: int | None = None, max_points
         raise MapError(f"{path}: {err}") from None
 
 
-def load_scene(path: str | pathlib.Path, cfg: PlannerConfig, capacity: int | None = None) -> Problem:
+def load_scene(path: str | pathlib.Path, cfg: PlannerConfig, capacity: int | None = None,
+               with_lanes: bool = False) -> Problem:
     """The planning problem of the map file's ``scene``: its ego (with ``cfg.initial_cov``),
     goal, and obstacles as Gaussian beliefs (``capacity`` slots, default one per
-    obstacle), on the file's drivable area, with the chance bound ``1 - cfg.p_safe``."""
+    obstacle), on the file's drivable area and (``with_lanes``) lanes, with the chance
+    bound ``1 - cfg.p_safe``."""
     path = pathlib.Path(path)
     doc = _read(path)
     scene = _field(doc, "scene", dict, path)
@@ -119,7 +123,7 @@ def load_scene(path: str | pathlib.Path, cfg: PlannerConfig, capacity: int | Non
         risk_bound=jnp.asarray(1.0 - cfg.p_safe, jnp.float32),
         area=_area(doc, path),
         obstacles=beliefs,
-        lanes=None,
+        lanes=load_lanes(path) if with_lanes else None,
     )
 
 

@@ -237,19 +237,21 @@ def stop_check(
     braking from their predicted speed at ``time``, and leaders with ``leader_decel``;
     with ``boundary_chance`` plus the drivable area's crossing risk, the largest of the
     interval before the pose) and ``free []`` (the footprint inside the drivable area at
-    every integration pose, ``stop_path``, or on an area without keep-out polygons at
-    every checked pose, and free of the nominal boxes at every checked pose)."""
+    every integration pose, ``stop_path``, or on an area without keep-out polygons or
+    with ``stop_area_poses="checked"`` at every checked pose, and free of the nominal
+    boxes at every checked pose)."""
     obs = problem.obstacles
     at_node = prediction_lib.cv_time(prediction, time)
     behind = followers(state[:3], at_node, ego_half, obs)
     ahead = None if cfg.leader_decel is None else leaders(state[:3], at_node, ego_half, obs)
     ratio = prediction_lib.speed_ratio(prediction, time)  # [K] predicted over believed speed at the node
     speed = ratio * jnp.sqrt(jnp.sum(obs.velocity**2, -1))
-    path, times = stop_path(state, problem.lanes, lane, cfg, steer, every=problem.area.capacity > 0)
+    every = problem.area.capacity > 0 and cfg.stop_area_poses == "every"
+    path, times = stop_path(state, problem.lanes, lane, cfg, steer, every=every)
     poses, elapsed = _checked(path, times)
     # The area at every integration pose, SUBSTEPS per interval, where it has keep-out corners to cut; on the
     # straight road (no keep-out polygons) at the checked poses, as before: the scan that keeps every pose made
-    # a benchmark plan 1.24x slower. Swept boxes of the steps cost more still (trigonometry per pose is a scalar
+    # a benchmark plan 1.24x slower (on the curve family's 26 polygons 2.6x, hence stop_area_poses). Swept boxes of the steps cost more still (trigonometry per pose is a scalar
     # call on a CPU); boxes over whole intervals (up to 7 m) turned 4 of 64 benchmark lane changes into fallbacks.
     area_risk, inside = jax.vmap(lambda pose: problem.area.check(pose, ego_half, cov[:2, :2]))(path.reshape(-1, 3))
     area_risk = jnp.concatenate([jnp.max(area_risk.reshape(path.shape[:2]), -1), jnp.zeros(1)])  # rest: none
