@@ -79,6 +79,27 @@ def test_surrogate_closed_loop_runs_cc_rrt(scenes, surrogate):
 
 
 @pytest.mark.slow
+def test_the_closed_loop_runs_on_curved_roads():
+    """PU-RRT (small trees, ground-truth beliefs) on two scenes of the curve family,
+    batched like the highway's: the episodes' invariants, the ego on the drivable area
+    and off every car at every executed step (``env`` judged it), and moving along its
+    lane."""
+    curve = ScenarioConfig(family="curve", num_vehicles=(4, 8))
+    keys = jax.random.split(jax.random.key(3), 2)
+    scenes = jax.vmap(lambda k: sample(k, curve))(jax.random.split(jax.random.key(6), 2))
+    cfg = cl.ClosedLoopConfig(env=dataclasses.replace(ENV, scenario=curve), planner=PU_RRT,
+                              perception=PerceptionConfig(mode="ground_truth"))
+    ep = cl.make_rollout(cfg, make_perceive(cfg.perception))(keys, scenes)
+    check_episodes(ep, cfg)
+    assert not np.asarray(ep.off_road).any() and not np.asarray(ep.collided).any()
+    for i in range(2):
+        lanes = jax.tree.map(lambda x: x[i], scenes.lanes)
+        start, end = np.asarray(ep.ego[i, 0, :2]), np.asarray(ep.ego[i, int(ep.steps[i]), :2])
+        lane = int(scenes.ego_lane[i])
+        assert float(lanes.frenet_on(lane, jnp.asarray(end))[0] - lanes.frenet_on(lane, jnp.asarray(start))[0]) > 5.0
+
+
+@pytest.mark.slow
 def test_detector_closed_loop_runs(scenes):
     model_cfg = load_config("configs/detector/tiny.py")
     model = init_model(model_cfg, jax.random.key(0))

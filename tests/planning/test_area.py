@@ -206,12 +206,15 @@ def test_l_crossing_plans_reach_the_goal_and_stay_in_the_area(crossing):
                 assert not any(foot.intersects(car) for car in cars), (name, p)
 
 
-def test_a_map_problem_has_no_lanes_for_the_closed_loop_stop():
+def test_a_map_problem_has_no_lanes_for_the_stop_unless_asked():
     cfg = load_config(REPO / "configs" / "planner" / "pu_rrt.py")
     problem = load_scene(L_CROSSING, cfg)
     assert problem.lanes is None
     with pytest.raises(ValueError, match="lanes = None"):
         stopping.choose_stop_lane(problem.ego_state, problem.ego_cov, jnp.asarray(0.0), problem, cfg)
+    with_lanes = load_scene(L_CROSSING, cfg, with_lanes=True)  # the file's lanes, on request
+    assert int(with_lanes.lanes.valid.sum()) == 2
+    np.testing.assert_array_equal(stopping.stop_lanes(with_lanes.ego_state, with_lanes.lanes), [0, 0])  # eastbound
 
 
 def test_frenet_coordinates_match_shapely_and_invert():

@@ -7,6 +7,7 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from jaxav.datatypes import Lanes
 from jaxav.planning import PlannerConfig, risk, steer, stopping
@@ -99,6 +100,23 @@ def test_stop_lanes_are_the_lane_of_the_centre_then_the_one_across_the_nearer_li
                     (4 * LANE - 0.2, (3, 3)), (1.0 * LANE + 0.05, (1, 0))):
         got = stopping.stop_lanes(jnp.array([0.0, y, 0.0, 10.0]), lanes)
         np.testing.assert_array_equal(got, want, err_msg=str(y))
+
+
+def test_stop_lanes_run_the_ego_s_way_on_curves_and_two_way_roads():
+    """Lanes against the ego's heading are never stop lanes, however near; on a lane of
+    many segments the stop heading is the lane's direction there turned by ``atan2(-d,
+    lookahead)`` (oracle: the segment's direction and the point's offset, by hand)."""
+    east = [(-50.0, 1.75), (50.0, 1.75)]
+    west = [(50.0, 5.25), (-50.0, 5.25)]
+    lanes = Lanes.from_polylines([east, west], [3.5, 3.5])
+    np.testing.assert_array_equal(stopping.stop_lanes(jnp.array([0.0, 4.5, 0.0, 8.0]), lanes), [0, 0])
+    np.testing.assert_array_equal(stopping.stop_lanes(jnp.array([0.0, 2.5, np.pi, 8.0]), lanes), [1, 1])
+    bend = Lanes.from_polylines([[(0.0, 0.0), (10.0, 0.0), (20.0, 10.0)]], [3.5])
+    state = jnp.array([16.0, 5.0, 0.5, 4.0])
+    d = (np.array([16.0, 5.0]) - np.array([10.0, 0.0])) @ np.array([-1.0, 1.0]) / np.sqrt(2.0)  # left of the chord
+    look = max(4.0 * CFG.stop_preview, stopping.MIN_PREVIEW)
+    want = np.pi / 4 + np.arctan2(-d, look)
+    assert float(stopping.lane_centre_heading(state, bend, 0, CFG)) == pytest.approx(want, abs=2e-3)
 
 
 def test_a_stop_that_has_just_crossed_into_a_blocked_lane_turns_back():
