@@ -129,8 +129,10 @@ def scene(argv: list[str]) -> int:
     figures.plot_scenario(ax, scenario)
     figures.plot_points_world(ax, scan.points, scan.valid, scan.instance, scenario.ego_state, lidar_cfg.mount_height)
     ax.legend(loc="upper right", fontsize=7, ncol=5)
-    ax.set_title(f"Simulated highway, seed {args.seed}: {int(scan.valid.sum())} LiDAR returns")
+    ax.set_title(f"Simulated {cfg.family} ({cfg.num_lanes} lanes), seed {args.seed}: {int(scan.valid.sum())} LiDAR "
+                 "returns")
     path = figures.save_figure(fig, pathlib.Path(args.out) / "scene.png")
+    along = [scenario.lanes.frenet_on(scenario.goal_lane, xy)[0] for xy in (scenario.goal[:2], scenario.ego_state[:2])]
 
     labels = scan.labels
     seen = np.asarray(labels.valid & (labels.num_points > 0))
@@ -140,7 +142,7 @@ def scene(argv: list[str]) -> int:
         "vehicles_with_points": int(seen.sum()),
         "returns": int(scan.valid.sum()),
         "rays": int(scan.valid.shape[0]),
-        "goal_distance_m": round(float(scenario.goal[0] - scenario.ego_state[0]), 2),
+        "goal_distance_m": round(float(along[0] - along[1]), 2),  # along the goal's lane
         "median_points_per_seen_vehicle": float(np.median(np.asarray(labels.num_points)[seen])) if seen.any() else 0.0,
     }
     print(json.dumps(summary, indent=2))

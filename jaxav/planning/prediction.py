@@ -13,7 +13,9 @@
   predicted faster than it is now. At t = 0 both models agree; they part as the gaps
   change. The ego is not among the vehicles rolled out: nobody is predicted to brake
   for it (followers braking for a stopping ego are the stop check's responsibility
-  rule, ``stopping.py``). Headings are taken along +x, as in ``traffic``.
+  rule, ``stopping.py``). The leader test is the straight road's (``gap_to_leader`` on
+  world boxes, +x along the lanes): on a curve the world's traffic follows its lanes'
+  Frenet frames (``traffic.lane_leaders``) and this prediction does not.
 
 Either way the prediction is a displacement along the velocity, stored as the time at
 the believed velocity that covers it (``Prediction.cv_time``, ``tau_j(t) = s_j(t) /

@@ -38,7 +38,7 @@ def draw_area(ax, area: DrivableArea) -> None:
     ax.add_patch(plt.Rectangle((x0, y0), x1 - x0, y1 - y0, fc="0.93", ec="0.3", lw=1.2, zorder=0))
     for vertices, edges in zip(np.asarray(area.vertices)[np.asarray(area.valid)],
                                np.asarray(area.edge_valid)[np.asarray(area.valid)]):
-        ax.add_patch(Polygon(vertices[edges], closed=True, fc="0.72", ec="0.3", lw=1.0, zorder=1))
+        ax.add_patch(Polygon(vertices[edges], closed=True, fc="0.72", ec="0.72", lw=0.6, zorder=1))  # no seams
 
 
 def draw_lanes(ax, lanes: Lanes) -> None:
