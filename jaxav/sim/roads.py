@@ -1,6 +1,7 @@
 """The roads of the scenario families: lane centre lines (``Lanes``) and the drivable area
 (``DrivableArea``) of one road, built in JAX (jittable, vmappable over a random radius).
 
+*Curve* (``lanes_and_area``):
 Every road is the straight road of ``ScenarioConfig`` (``num_lanes`` lanes of
 ``lane_width``, from ``-road_behind`` to ``road_ahead`` along its length, ``y = 0`` at its
 right edge) bent along a circle of signed curvature ``k`` (left turns positive): the
@@ -20,6 +21,12 @@ circle's centre on the inner side, which makes that one a triangle; on the outer
 and on a straight road they reach past the box), and one beyond each end of the road.
 The quadrilaterals and the road's own segments tile the plane while the road turns by
 less than pi (``ScenarioConfig`` keeps it below pi / 2).
+
+*Merge* (``merge``): the straight road whose rightmost lane (lane 0, the on-ramp) ends:
+from ``u = start`` its right edge tapers in a straight line onto the next lane's edge
+at ``u = start + length``, and its centre line with it onto lane 1's, which it then
+follows. The area is the straight road's rectangle less one convex keep-out
+quadrilateral beyond the taper.
 """
 
 from __future__ import annotations
@@ -98,3 +105,19 @@ def curvature_of(key: jax.Array, radius: tuple[float, float]) -> jax.Array:
     k_sign, k_radius = jax.random.split(key)
     r = jax.random.uniform(k_radius, (), minval=radius[0], maxval=radius[1])
     return jnp.where(jax.random.bernoulli(k_sign), 1.0, -1.0) / r
+
+
+def merge(num_lanes: int, lane_width: float, road_behind: float, road_ahead: float, start: float, length: float
+          ) -> tuple[Lanes, DrivableArea]:
+    """The lanes and the drivable area of the straight road of ``num_lanes`` lanes of
+    ``lane_width`` from ``-road_behind`` to ``road_ahead`` (static: built on the host)
+    whose lane 0 ends in a taper from ``u = start`` to ``start + length`` (module
+    docstring)."""
+    w, n = lane_width, num_lanes
+    x0, x1, end = -road_behind, road_ahead, start + length
+    ramp = [(x0, 0.5 * w), (start, 0.5 * w), (end, 1.5 * w), (x1, 1.5 * w)]
+    lines = [ramp] + [[(x0, (i + 0.5) * w), (x1, (i + 0.5) * w)] for i in range(1, n)]
+    far = x1 + (x1 - x0)
+    taper = [(start, 0.0), (far, 0.0), (far, w), (end, w)]
+    return (Lanes.from_polylines(lines, [w] * n, max_points=4),
+            DrivableArea.from_polygons([x0, 0.0, x1, n * w], [taper], where="merge taper"))

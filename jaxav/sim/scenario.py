@@ -7,7 +7,10 @@ World frame: x along the road (the ego starts at x = 0), y to the left with y = 
 right road edge, z up with the ground at z = 0. Lane ``i`` is centred at ``(i + 0.5) *
 lane_width``. ``family="curve"``: the same road bent along a circle of radius
 ``curve_radius`` (uniform, turning left or right; ``jaxav.sim.roads``), the ego starting
-at the same pose. Everything along the road is placed by arc length on its lane
+at the same pose. ``family="merge"``: the straight road whose rightmost lane, an
+on-ramp, ends in a taper (``merge_start``, ``merge_length``) onto the next; the ego
+starts on the ramp, the only one there, and its goal is in the next lane (the traffic
+drives in the others). Everything along the road is placed by arc length on its lane
 (``Lanes.pose_at``), so on the straight road ``s = x + road_behind``.
 
 ``sample(key, cfg)`` is jittable (``cfg`` is static) and vmaps over keys. Vehicles are
@@ -40,7 +43,7 @@ from jaxav.sim.dynamics import VehicleParams
 from jaxav.sim.traffic import TrafficConfig, Vehicles, equilibrium_speeds, initial_speeds
 
 TRAFFIC_STARTS = ("idm_equilibrium", "headway_cap")
-FAMILIES = ("highway", "curve")
+FAMILIES = ("highway", "curve", "merge")
 
 CLUTTER_BARRIER, CLUTTER_POLE, CLUTTER_WALL = 0, 1, 2
 
@@ -52,6 +55,8 @@ class ScenarioConfig:
     family: str = "highway"  # the road: FAMILIES (module docstring)
     curve_radius: tuple[float, float] = (150.0, 400.0)  # m, range of the "curve" family's radius
     curve_segment: float = 10.0  # m, longest chord of the "curve" family's polygonal road
+    merge_start: float = 30.0  # m ahead of the ego where the "merge" family's ramp (lane 0) starts to taper ...
+    merge_length: float = 30.0  # m ... over this length, onto lane 1
     num_lanes: int = 4
     lane_width: float = 3.6  # m
     road_behind: float = 30.0  # m of road behind the ego start
@@ -93,6 +98,9 @@ class ScenarioConfig:
              "must leave the road turning by less than pi / 2 (road_behind + road_ahead over the smallest radius)"),
             (self.curve_radius[0] > self.road_width, "curve_radius", "must exceed the road's width"),
             (self.curve_segment > 0.0, "curve_segment", "must be positive"),
+            (self.merge_start > 0.0 and self.merge_length > 0.0, "merge_start",
+             "the ramp must end ahead of the ego (merge_start and merge_length positive)"),
+            (self.merge_start + self.merge_length < self.road_ahead, "merge_length", "must end on the road"),
         ]
         check_fields(self, checks)
 
@@ -170,7 +178,7 @@ def _sample_vehicles(key: jax.Array, cfg: ScenarioConfig, lanes: Lanes, ego_lane
     on_road = s + 0.5 * sizes[:, 0] < lanes.length[lane]
     ego_half = 0.5 * cfg.ego_size[0] + cfg.ego_clearance
     clear_of_ego = (lane != ego_lane) | (jnp.abs(s - ego_s[lane]) > ego_half + 0.5 * sizes[:, 0])
-    candidate = on_road & clear_of_ego
+    candidate = on_road & clear_of_ego & ((lane != 0) | (cfg.family != "merge"))  # the ramp is the ego's
     # Keep a random subset of `count` candidates (random priority, candidates first).
     count = jax.random.randint(k_count, (), cfg.num_vehicles[0], cfg.num_vehicles[1] + 1)
     priority = jnp.where(candidate, jax.random.uniform(k_perm, (v,)), 2.0)
@@ -218,6 +226,9 @@ def lanes_and_area(key: jax.Array, cfg: ScenarioConfig) -> tuple[Lanes, Drivable
     if cfg.family == "highway":
         road = road_of(cfg)
         return Lanes.from_road(road, cfg.num_lanes), DrivableArea.from_road(road)
+    if cfg.family == "merge":
+        return roads.merge(cfg.num_lanes, cfg.lane_width, cfg.road_behind, cfg.road_ahead, cfg.merge_start,
+                           cfg.merge_length)
     u = roads.vertex_u(cfg.road_behind, cfg.road_ahead, cfg.curve_segment)
     return roads.lanes_and_area(u, cfg.num_lanes, cfg.lane_width, roads.curvature_of(key, cfg.curve_radius))
 
@@ -226,6 +237,7 @@ def sample(key: jax.Array, cfg: ScenarioConfig) -> Scenario:
     """Samples one scenario. Jittable with ``cfg`` static; vmap over ``key`` for a batch."""
     k_lane, k_goal_lane, k_goal, k_speed, k_veh, k_clut = jax.random.split(key, 6)
     ego_lane = jax.random.randint(k_lane, (), 0, cfg.num_lanes).astype(jnp.int32)
+    ego_lane = jnp.zeros_like(ego_lane) if cfg.family == "merge" else ego_lane  # on the ramp
     # The goal is in an adjacent lane: a lane change is always required.
     step = jnp.where(jax.random.bernoulli(k_goal_lane), 1, -1)
     step = jnp.where(ego_lane == 0, 1, jnp.where(ego_lane == cfg.num_lanes - 1, -1, step))

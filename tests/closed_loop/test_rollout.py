@@ -79,12 +79,12 @@ def test_surrogate_closed_loop_runs_cc_rrt(scenes, surrogate):
 
 
 @pytest.mark.slow
-def test_the_closed_loop_runs_on_curved_roads():
-    """PU-RRT (small trees, ground-truth beliefs) on two scenes of the curve family,
-    batched like the highway's: the episodes' invariants, the ego on the drivable area
-    and off every car at every executed step (``env`` judged it), and moving along its
-    lane."""
-    curve = ScenarioConfig(family="curve", num_vehicles=(4, 8))
+@pytest.mark.parametrize("family", ["curve", "merge"])
+def test_the_closed_loop_runs_on_roads_that_are_not_straight(family):
+    """PU-RRT (small trees, ground-truth beliefs) on two scenes of each family, batched
+    like the highway's: the episodes' invariants, the ego on the drivable area and off
+    every car at every executed step (``env`` judged it), and moving along its lane."""
+    curve = ScenarioConfig(family=family, num_vehicles=(4, 8))
     keys = jax.random.split(jax.random.key(3), 2)
     scenes = jax.vmap(lambda k: sample(k, curve))(jax.random.split(jax.random.key(6), 2))
     cfg = cl.ClosedLoopConfig(env=dataclasses.replace(ENV, scenario=curve), planner=PU_RRT,

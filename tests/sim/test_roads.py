@@ -184,3 +184,57 @@ def test_leaving_a_curved_road_is_off_road():
         return jax.lax.scan(one, env.init(sc, jax.random.key(0), e), None, length=120)[0].off_road
 
     assert bool(drive(False)) and not bool(drive(True))
+
+
+MERGE = ScenarioConfig(family="merge")
+
+
+def test_the_merge_area_is_the_road_less_the_taper_and_its_ramp_joins_the_next_lane():
+    """Points in the area exactly where shapely's road polygon (the rectangle less the
+    taper's quadrilateral) has them; the ramp's centre line runs on lane 0's until the
+    taper, then on lane 1's (arc length: the taper's hypotenuse)."""
+    lanes, area = roads.merge(4, 3.6, 30.0, 90.0, 30.0, 30.0)
+    road = Polygon([(-30, 0), (30, 0), (60, 3.6), (90, 3.6), (90, 14.4), (-30, 14.4)])
+    points = np.random.default_rng(1).uniform([-35, -3], [95, 18], (3000, 2))
+    got = np.asarray(area.contains_point(jnp.asarray(points, jnp.float32)))
+    want = np.array([road.covers(Point(p)) for p in points])
+    near = np.array([road.exterior.distance(Point(p)) < 1e-3 for p in points])
+    assert np.array_equal(got[~near], want[~near])
+    for x, lane_y in ((10.0, 1.8), (45.0, 1.8 + 1.8), (75.0, 5.4)):
+        s, d, _ = lanes.frenet_on(0, jnp.array([x, lane_y]))
+        assert abs(float(d)) < 1e-4, x
+    assert float(lanes.length[0]) == pytest.approx(60.0 + np.hypot(30.0, 3.6) + 30.0, abs=1e-3)
+
+
+def test_merge_scenes_start_the_ego_alone_on_the_ramp_and_its_lane_keeping_merges():
+    """Ego in lane 0 at (0, 1.8), goal in lane 1, no vehicle on the ramp, every car off the
+    others and in its lane, clutter off the road (shapely); lane keeping on the ramp
+    (the escape oracle's law) leaves the ego in lane 1 past the taper without leaving the
+    area."""
+    scenes = jax.jit(jax.vmap(sample, in_axes=(0, None)), static_argnums=1)(jax.random.split(jax.random.key(0), 8),
+                                                                            MERGE)
+    assert np.all(np.asarray(scenes.ego_lane) == 0) and np.all(np.asarray(scenes.goal_lane) == 1)
+    np.testing.assert_allclose(scenes.ego_state[:, :2], np.tile([0.0, 1.8], (8, 1)))
+    assert not np.any(np.asarray(scenes.vehicles.valid) & (np.asarray(scenes.vehicles.lane) == 0))
+    road = Polygon([(-30, 0), (30, 0), (60, 3.6), (90, 3.6), (90, 14.4), (-30, 14.4)])
+    for s in range(8):
+        sc = jax.tree.map(lambda x: x[s], scenes)
+        valid = np.asarray(sc.vehicles.valid)
+        feet = [Polygon(c) for c in np.asarray(box_corners_bev(sc.vehicles.boxes[valid]))]
+        assert all(road.covers(f) for f in feet)
+        assert not any(feet[i].intersects(feet[j]) for i in range(len(feet)) for j in range(i + 1, len(feet)))
+        clutter = np.asarray(sc.clutter.boxes)[np.asarray(sc.clutter.valid)]
+        corners = np.asarray(box_corners_bev(jnp.asarray(clutter)))
+        assert not any(road.buffer(-0.05).intersects(Polygon(c)) for c in corners)
+    cfg = dataclasses.replace(MERGE, num_vehicles=(0, 0))
+    sc = sample(jax.random.key(1), cfg)
+    e = env.EnvConfig(scenario=cfg, motion_noise=((0.0,) * 3,) * 3)
+
+    def one(state, _):
+        ego = state.scenario.ego_state
+        target = traffic.lane_keeping_target(sc.lanes, 0, ego[:2], ego[3], 0.8, 0.0)
+        return env.step(state, jnp.stack([0.0, 2.0 * (target - ego[2])]), e), None
+
+    final = jax.lax.scan(one, env.init(sc, jax.random.key(0), e), None, length=110)[0]
+    assert not bool(final.off_road) and float(final.scenario.ego_state[0]) > 70.0
+    assert abs(float(final.scenario.ego_state[1]) - 5.4) < 0.15
