@@ -67,8 +67,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxav.datatypes import Lanes, ObstacleBelief
-from jaxav.datatypes.lanes import lane_direction
+from jaxav.datatypes import Lanes, ObstacleBelief, lane_direction
 from jaxav.geometry import fast_atan2, fast_tan, wrap_angle
 from jaxav.planning import prediction as prediction_lib
 from jaxav.planning import risk as risk_lib
