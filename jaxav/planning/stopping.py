@@ -250,8 +250,9 @@ def stop_check(
     poses, elapsed = _checked(path, times)
     # The area at every integration pose, SUBSTEPS per interval, where it has keep-out corners to cut; on the
     # straight road (no keep-out polygons) at the checked poses, as before: the scan that keeps every pose made
-    # a benchmark plan 1.24x slower (on the curve family's 26 polygons 2.6x, hence stop_area_poses). Swept boxes of the steps cost more still (trigonometry per pose is a scalar
-    # call on a CPU); boxes over whole intervals (up to 7 m) turned 4 of 64 benchmark lane changes into fallbacks.
+    # a benchmark plan 1.24x slower (more on the curve family's 26 polygons, hence stop_area_poses). Swept boxes
+    # of the steps cost more still (trigonometry per pose is a scalar call on a CPU); boxes over whole intervals
+    # (up to 7 m) turned 4 of 64 benchmark lane changes into fallbacks.
     area_risk, inside = jax.vmap(lambda pose: problem.area.check(pose, ego_half, cov[:2, :2]))(path.reshape(-1, 3))
     area_risk = jnp.concatenate([jnp.max(area_risk.reshape(path.shape[:2]), -1), jnp.zeros(1)])  # rest: none
 

@@ -9,8 +9,8 @@ at rest stays put); the traffic moves with ``traffic.step`` and sees the ego
 as a possible leader. Every step checks the ground truth: collision of the ego box
 with a vehicle (``geometry.bev_boxes_overlap``), the clearance to the nearest vehicle
 (``geometry.bev_box_distance``), leaving the drivable area (``DrivableArea.contains``),
-and arrival within ``goal_radius`` of the goal. An episode is done at the first collision, at arrival, or after
-``max_steps``; stepping a done state returns it unchanged, so a batch of episodes runs
+and arrival within ``goal_radius`` of the goal. An episode is done at the first
+collision, at arrival, or after ``max_steps``; stepping a done state returns it unchanged, so a batch of episodes runs
 in lock-step. Who computes the control (the planner in the loop,
 ``jaxav.closed_loop.rollout``, or a learner through ``jaxav.closed_loop.brax_env``) is not
 this module's business. Both functions are written for one episode; vmap them.

@@ -1,8 +1,7 @@
 """The roads of the scenario families: lane centre lines (``Lanes``) and the drivable area
 (``DrivableArea``) of one road, built in JAX (jittable, vmappable over a random radius).
 
-*Curve* (``lanes_and_area``):
-Every road is the straight road of ``ScenarioConfig`` (``num_lanes`` lanes of
+*Curve* (``curve``): every road is the straight road of ``ScenarioConfig`` (``num_lanes`` lanes of
 ``lane_width``, from ``-road_behind`` to ``road_ahead`` along its length, ``y = 0`` at its
 right edge) bent along a circle of signed curvature ``k`` (left turns positive): the
 point ``(u, y)`` of the straight road lies at
@@ -47,11 +46,6 @@ def vertex_u(road_behind: float, road_ahead: float, segment: float) -> np.ndarra
     return np.concatenate([np.linspace(-road_behind, 0.0, behind + 1), np.linspace(0.0, road_ahead, ahead + 1)[1:]])
 
 
-def start_vertex(road_behind: float, segment: float) -> int:
-    """The index of the vertex at ``u = 0`` in ``vertex_u``."""
-    return max(1, math.ceil(road_behind / segment))
-
-
 def bend(u: jax.Array, y: jax.Array, curvature: jax.Array) -> tuple[jax.Array, jax.Array]:
     """``xy [..., 2]`` and heading ``[...]`` of the straight road's point ``(u, y)`` on the
     road bent with ``curvature`` (module docstring), written with ``sinc`` so that a
@@ -63,8 +57,7 @@ def bend(u: jax.Array, y: jax.Array, curvature: jax.Array) -> tuple[jax.Array, j
     return jnp.stack([x, across + y * jnp.cos(turn)], -1), turn
 
 
-def lanes_and_area(u: np.ndarray, num_lanes: int, lane_width: float, curvature: jax.Array
-                   ) -> tuple[Lanes, DrivableArea]:
+def curve(u: np.ndarray, num_lanes: int, lane_width: float, curvature: jax.Array) -> tuple[Lanes, DrivableArea]:
     """The lanes (``num_lanes`` polylines through the vertices ``u [N + 1]``) and the
     drivable area of the road bent with ``curvature`` (module docstring)."""
     width = num_lanes * lane_width

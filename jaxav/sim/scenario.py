@@ -230,7 +230,7 @@ def lanes_and_area(key: jax.Array, cfg: ScenarioConfig) -> tuple[Lanes, Drivable
         return roads.merge(cfg.num_lanes, cfg.lane_width, cfg.road_behind, cfg.road_ahead, cfg.merge_start,
                            cfg.merge_length)
     u = roads.vertex_u(cfg.road_behind, cfg.road_ahead, cfg.curve_segment)
-    return roads.lanes_and_area(u, cfg.num_lanes, cfg.lane_width, roads.curvature_of(key, cfg.curve_radius))
+    return roads.curve(u, cfg.num_lanes, cfg.lane_width, roads.curvature_of(key, cfg.curve_radius))
 
 
 def sample(key: jax.Array, cfg: ScenarioConfig) -> Scenario:

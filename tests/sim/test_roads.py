@@ -46,7 +46,7 @@ def test_the_curved_area_is_the_road_strip(curvature):
     """Points (away from the edge by a millimetre) are in the area exactly when shapely
     says they are in the road's polygon; footprints are inside exactly when shapely's
     polygon covers them."""
-    _, area = roads.lanes_and_area(U, CURVE.num_lanes, CURVE.lane_width, jnp.float32(curvature))
+    _, area = roads.curve(U, CURVE.num_lanes, CURVE.lane_width, jnp.float32(curvature))
     strip = _strip(curvature)
     rng = np.random.default_rng(0)
     b = np.asarray(area.bounds)
