@@ -1,6 +1,7 @@
 """PU-RRT planning: single-plan latency, batch throughput and padding waste, against a NumPy per-node baseline.
 
-Scenes: the 4-lane road of ``configs/sim/default.py`` with five vehicles and the goal
+Scenes: the 4-lane road of ``configs/sim/default.py`` (``--family``: the highway's, or
+the curve or merge family's, ``ScenarioConfig.family``) with five vehicles and the goal
 35-40 m ahead in an adjacent lane (a lane change); obstacle beliefs are the true boxes
 with a position standard deviation of 0.2 m + 1 % of the distance and 0.1 m extent
 terms. The planner is ``--config`` (PU-RRT by default) with its 5000-node budget.
@@ -25,7 +26,7 @@ from jaxav.config import apply_overrides, load_config
 from jaxav.planning import PlanResult, make_batch_planner, make_planner, problem_from_scenario, risk
 from jaxav.planning.baseline import BaselinePlanner
 from jaxav.planning.pu_rrt import sample_targets
-from jaxav.sim.scenario import ScenarioConfig, sample
+from jaxav.sim.scenario import FAMILIES, ScenarioConfig, sample
 
 GOALS = {"single_median_ms": 20.0, "batch_plans_per_s": 200.0}
 
@@ -38,11 +39,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--repeats", type=int, default=3, help="timed runs per measurement (the fastest counts)")
     parser.add_argument("--baseline-scenes", type=int, default=4, help="scenes planned by the NumPy baseline")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--family", choices=FAMILIES, default="highway", help="the scenes' road (ScenarioConfig.family)")
 
 
-def bench_problems(key: jax.Array, n: int, cfg):
-    """``n`` lane-change scenes as a batch of planning problems."""
-    scene_cfg = ScenarioConfig(num_vehicles=(5, 5), goal_distance=(35.0, 40.0))
+def bench_problems(key: jax.Array, n: int, cfg, family: str = "highway"):
+    """``n`` lane-change scenes of the road ``family`` as a batch of planning problems."""
+    scene_cfg = ScenarioConfig(family=family, num_vehicles=(5, 5), goal_distance=(35.0, 40.0))
 
     def one(k):
         scene = sample(k, scene_cfg)
@@ -166,7 +168,7 @@ def run(args: argparse.Namespace) -> dict:
     load_before = os.getloadavg()
     key_scenes, key_plans = jax.random.split(jax.random.key(args.seed))
     n = max(args.batch, args.scenes)
-    problems = bench_problems(key_scenes, n, cfg)
+    problems = bench_problems(key_scenes, n, cfg, args.family)
     keys = jax.random.split(key_plans, n)
     single = _single(cfg, keys, problems, args.scenes, args.repeats)
     batch_keys, batch_problems = keys[:args.batch], jax.tree.map(lambda x: x[:args.batch], problems)
@@ -182,7 +184,7 @@ def run(args: argparse.Namespace) -> dict:
     summary = _summary(batch_results)
     return {
         "config": cfg.name,
-        "scene": "4 lanes, 5 vehicles, goal 35-40 m ahead in an adjacent lane; 5000-node budget",
+        "scene": f"{args.family}: 4 lanes, 5 vehicles, goal 35-40 m ahead in an adjacent lane; 5000-node budget",
         "load_average_before_after": [load_before[0], os.getloadavg()[0]],
         "single_plan": {**single, "scenes": args.scenes, "timing": f"fastest of {args.repeats} per scene"},
         "batch": {"size": args.batch, "strategies": throughput, "best_plans_per_s": best},
