@@ -14,7 +14,8 @@ Beyond the paper: ``collision_rate`` (1 - ``succ_1``: each trial is one Monte Ca
 of the scenario, the motion noise and the perception), compared with the bound
 ``1 - p_safe`` that the planner's chance constraint promises per waypoint;
 ``min_clearance`` (m, mean over trials of the smallest distance to any vehicle),
-``time_to_goal`` (s, over the arrived trials), ``off_road``, the plans' outcomes
+``time_to_goal`` (s, over the arrived trials), ``off_road``, ``ran_red`` (entered a
+junction on red, ``jaxav.sim.signals``), the plans' outcomes
 (``cycles_*``, over the cycles that planned; ``cycles_triggered``: planned early, a
 newer frame having surprised the last plan, ``events.surprised``), and the
 circumstances of the collisions (over the collided trials): ``hit_from_behind`` (the
@@ -102,6 +103,7 @@ def episode_outcomes(ep: Episodes, p_safe: float, dt: float) -> dict[str, np.nda
         "min_clearance": np.minimum(clearance, np.asarray(ep.start_clearance)),
         "time": np.asarray(ep.steps) * dt,
         "off_road": np.asarray(ep.off_road),
+        "ran_red": np.asarray(ep.ran_red),
         "reached": np.asarray(ep.reached),
         "hit_from_behind": np.asarray(ep.contact)[:, 0] < 0.0,
         "hit_unperceived": ~np.asarray(ep.contact_perceived),
@@ -130,6 +132,7 @@ def summarize(ep: Episodes, p_safe: float, dt: float) -> dict[str, dict[str, flo
         "min_clearance": mean(o["min_clearance"][np.isfinite(o["min_clearance"])]),
         "time_to_goal": mean(o["time"][o["reached"]]),
         "off_road": proportion(o["off_road"]),
+        "ran_red": proportion(o["ran_red"]),
         "hit_from_behind": proportion(o["hit_from_behind"][collided]),
         "hit_unperceived": proportion(o["hit_unperceived"][collided]),
         "hit_on_fallback": proportion(o["last_status"][collided] == PlanResult.FALLBACK),
@@ -157,7 +160,7 @@ TABLE_COLUMNS = (
 )
 BEYOND_COLUMNS = (
     ("collision_rate", "collision % [95% CI]", 100.0), ("min_clearance", "min clearance m", 1.0),
-    ("time_to_goal", "time to goal s", 1.0), ("off_road", "off road %", 100.0),
+    ("time_to_goal", "time to goal s", 1.0), ("off_road", "off road %", 100.0), ("ran_red", "ran red %", 100.0),
     ("cycles_fallback", "fallback cycles %", 100.0),
 )
 FAULT_COLUMNS = (

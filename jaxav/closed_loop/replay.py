@@ -3,7 +3,7 @@
 ``replay(cfg, perceive, key, scenario)`` runs the episode (``rollout.make_episode``,
 the same keys, so the same episode as in a sweep) and recovers what ``Episodes`` does
 not keep: the true vehicles at every step (the traffic is a pure function of the
-executed ego states, ``traffic.step``) and each cycle's tree and chosen path (the
+executed ego states, ``env.move_traffic``) and each cycle's tree and chosen path (the
 replanner is a pure function of the cycle's state, beliefs, previous path and key).
 ``save_animation`` draws it as a GIF: the true boxes moving, the beliefs of the cycle
 with their 2-sigma ellipses, the tree and the chosen path, the executed trajectory and
@@ -24,7 +24,7 @@ from jaxav import files, geometry
 from jaxav.closed_loop import rollout
 from jaxav.planning.pu_rrt import make_replanner
 from jaxav.planning.types import Path
-from jaxav.sim import traffic
+from jaxav.sim import env
 from jaxav.sim.scenario import Scenario
 
 
@@ -50,12 +50,12 @@ def replay(cfg: rollout.ClosedLoopConfig, perceive: rollout.Perceive, key: jax.A
     steps = cfg.cycle_steps
     ego = episode.ego
 
-    def move(vehicles, ego_state):  # env.step's traffic update from the executed ego state
-        box = scenario.replace(ego_state=ego_state).ego_box
-        nxt = traffic.step(vehicles, box, ego_state[3], scenario.lanes, cfg.env.dt, cfg.env.scenario.traffic)
+    def move(vehicles, step):  # env.step's traffic update from the executed ego state
+        now = scenario.replace(ego_state=ego[step], vehicles=vehicles)
+        nxt = env.move_traffic(now, step * cfg.env.dt, cfg.env)
         return nxt, nxt.boxes
 
-    _, boxes = jax.lax.scan(move, scenario.vehicles, ego[:-1])
+    _, boxes = jax.lax.scan(move, scenario.vehicles, jnp.arange(ego.shape[0] - 1))
     vehicles = jnp.concatenate([scenario.vehicles.boxes[None], boxes])
     replan = jax.jit(make_replanner(cfg.planner))
     previous, tree, paths, trees, iterations = Path.empty(cfg.planner.max_path_len), None, [], [], []
@@ -66,8 +66,9 @@ def replay(cfg: rollout.ClosedLoopConfig, perceive: rollout.Perceive, key: jax.A
         planned = 0
         if status != rollout.KEPT:  # the first cycle always plans
             belief = jax.tree.map(lambda x: x[c], episode.beliefs)
-            result = replan(k_plan, rollout.cycle_problem(scenario.replace(ego_state=ego[c * steps]), belief, bound,
-                                                          cfg), previous)
+            now = scenario.replace(ego_state=ego[c * steps])
+            result = replan(k_plan, rollout.cycle_problem(now, belief, bound, cfg, c * steps * cfg.env.dt),
+                            previous)
             previous, tree, planned = result.path, result.tree, int(result.stats.iterations)
         paths.append(previous)
         trees.append(tree)

@@ -60,7 +60,7 @@ from jaxav.planning.pu_rrt import make_replanner
 from jaxav.planning.steer import tracking_errors
 from jaxav.planning.stopping import choose_stop_lane, stop_control
 from jaxav.planning.types import Path, PlanResult, Problem
-from jaxav.sim import dynamics, env, escape
+from jaxav.sim import dynamics, env, escape, signals
 from jaxav.sim.escape import EscapeConfig
 from jaxav.sim.scenario import Scenario
 
@@ -135,6 +135,7 @@ class Episodes:
     collided: jax.Array  # [] bool
     reached: jax.Array  # [] bool
     off_road: jax.Array  # [] bool
+    ran_red: jax.Array  # [] bool, the ego entered a junction on red (env.EnvState.ran_red)
     steps: jax.Array  # [] int32 steps taken
     distance_travelled: jax.Array  # [] m
     goal: jax.Array  # [2] goal position
@@ -310,12 +311,16 @@ def plan_keys(key: jax.Array, cfg: ClosedLoopConfig) -> jax.Array:
     return jax.vmap(lambda k: perceive_and_plan_keys(k)[1])(episode_keys(key, cfg)[1])
 
 
-def cycle_problem(scenario: Scenario, belief: ObstacleBelief, risk_bound: jax.Array, cfg: ClosedLoopConfig
-                  ) -> Problem:
-    """The planning problem of a cycle: the scene now with the cycle's beliefs, the chance
-    bound ``risk_bound`` and the goal region of radius ``cfg.aim_radius``."""
+def cycle_problem(scenario: Scenario, belief: ObstacleBelief, risk_bound: jax.Array, cfg: ClosedLoopConfig,
+                  time: jax.Array) -> Problem:
+    """The planning problem of a cycle ``time`` s into the episode: the scene now with the
+    cycle's beliefs, the chance bound ``risk_bound``, the goal region of radius
+    ``cfg.aim_radius`` and, at a junction, the stop line of the ego's signal as a wall
+    while it must stop there (``signals.planner_area``)."""
     problem = problem_with_beliefs(scenario, cfg.planner, belief)
-    return problem.replace(risk_bound=risk_bound, goal_radius=jnp.asarray(cfg.aim_radius, jnp.float32))
+    area = signals.planner_area(scenario.area, scenario.signals, scenario.lanes, scenario.ego_box,
+                                scenario.ego_state[3], time, cfg.env.scenario.intersection.signals)
+    return problem.replace(risk_bound=risk_bound, goal_radius=jnp.asarray(cfg.aim_radius, jnp.float32), area=area)
 
 
 def stop_lane_of(problem: Problem, path: Path, cfg: ClosedLoopConfig) -> jax.Array:
@@ -378,7 +383,7 @@ def make_episode(cfg: ClosedLoopConfig, perceive: Perceive) -> Callable[[jax.Arr
             state, plan, since, planned, remembered, stop_lane, stop_at_end, errors = carry
             belief = remember(perceive(k_perceive, state.scenario), remembered, steps * cfg.env.dt,
                               state.scenario.ego_state[:3], cfg.perception)
-            problem = cycle_problem(state.scenario, belief, risk_bound, cfg)
+            problem = cycle_problem(state.scenario, belief, risk_bound, cfg, state.step * cfg.env.dt)
             due = since >= cfg.replan_every
             if steps == cfg.replan_every:  # a plan every cycle
                 plan_now = due
@@ -440,6 +445,7 @@ def make_episode(cfg: ClosedLoopConfig, perceive: Perceive) -> Callable[[jax.Arr
             collided=final.collided,
             reached=final.reached,
             off_road=final.off_road,
+            ran_red=final.ran_red,
             steps=final.step,
             distance_travelled=final.distance_travelled,
             goal=start.scenario.goal[:2],

@@ -9,7 +9,9 @@ at rest stays put); the traffic moves with ``traffic.step`` and sees the ego
 as a possible leader. Every step checks the ground truth: collision of the ego box
 with a vehicle (``geometry.bev_boxes_overlap``), the clearance to the nearest vehicle
 (``geometry.bev_box_distance``), leaving the drivable area (``DrivableArea.contains``),
-and arrival within ``goal_radius`` of the goal. An episode is done at the first
+entering a junction on red (``signals.crossed_on_red``), and arrival within
+``goal_radius`` of the goal. At a junction the traffic stops for its signals
+(``move_traffic``). An episode is done at the first
 collision, at arrival, or after ``max_steps``; stepping a done state returns it unchanged, so a batch of episodes runs
 in lock-step. Who computes the control (the planner in the loop,
 ``jaxav.closed_loop.rollout``, or a learner through ``jaxav.closed_loop.brax_env``) is not
@@ -27,7 +29,7 @@ from flax import struct
 from jaxav import geometry
 from jaxav.config import check_fields
 from jaxav.datatypes import Matrix3
-from jaxav.sim import dynamics, traffic
+from jaxav.sim import dynamics, signals, traffic
 from jaxav.sim.scenario import Scenario, ScenarioConfig, sample
 
 
@@ -63,6 +65,7 @@ class EnvState:
     step: jax.Array  # [] int32 steps taken
     collided: jax.Array  # [] bool, the ego box overlapped a vehicle (ends the episode)
     off_road: jax.Array  # [] bool, the ego box left the road at some step
+    ran_red: jax.Array  # [] bool, the ego passed its stop line on red at some step (signals.crossed_on_red)
     reached: jax.Array  # [] bool, the ego arrived at the goal (ends the episode)
     done: jax.Array  # [] bool: collided, reached, or max_steps taken
     clearance: jax.Array  # [] m, BEV distance from the ego box to the nearest vehicle now
@@ -102,8 +105,8 @@ def init(scenario: Scenario, key: jax.Array, cfg: EnvConfig) -> EnvState:
     """An episode starting from ``scenario``, its motion noise drawn from ``key``."""
     false = jnp.asarray(False)
     state = EnvState(
-        scenario=scenario, key=key, step=jnp.asarray(0, jnp.int32), collided=false, off_road=false, reached=false,
-        done=false, clearance=jnp.asarray(jnp.inf), distance_travelled=jnp.asarray(0.0),
+        scenario=scenario, key=key, step=jnp.asarray(0, jnp.int32), collided=false, off_road=false, ran_red=false,
+        reached=false, done=false, clearance=jnp.asarray(jnp.inf), distance_travelled=jnp.asarray(0.0),
     )
     return _judge(state, cfg)
 
@@ -112,6 +115,18 @@ def reset(key: jax.Array, cfg: EnvConfig) -> EnvState:
     """A fresh episode on the scenario ``scenario.sample`` draws from ``key``."""
     k_scene, k_noise = jax.random.split(key)
     return init(sample(k_scene, cfg.scenario), k_noise, cfg)
+
+
+def move_traffic(scenario: Scenario, time: jax.Array, cfg: EnvConfig) -> traffic.Vehicles:
+    """The traffic of ``scenario`` one ``dt`` on from ``time`` s into the episode, the ego
+    a possible leader and, at a junction, each driver stopping at its line where it
+    must (``signals.stop_gaps``)."""
+    v, stop_gap = scenario.vehicles, None
+    if cfg.scenario.family == "intersection":
+        stop_gap = signals.stop_gaps(scenario.signals, scenario.lanes, v.lane, v.boxes, v.speed, time,
+                                     cfg.scenario.intersection.signals)
+    return traffic.step(v, scenario.ego_box, scenario.ego_state[3], scenario.lanes, cfg.dt, cfg.scenario.traffic,
+                        stop_gap)
 
 
 def step(state: EnvState, control: jax.Array, cfg: EnvConfig) -> EnvState:
@@ -126,10 +141,15 @@ def step(state: EnvState, control: jax.Array, cfg: EnvConfig) -> EnvState:
         ego = dynamics.step_noisy(k_noise, sc.ego_state, control, cfg.dt, cfg.scenario.vehicle, q, moving)
     else:  # a noise-free world (a zero Q has no Cholesky factor)
         ego = dynamics.step(sc.ego_state, control, cfg.dt, cfg.scenario.vehicle)
-    vehicles = traffic.step(sc.vehicles, sc.ego_box, sc.ego_state[3], sc.lanes, cfg.dt, cfg.scenario.traffic)
+    vehicles = move_traffic(sc, state.step * cfg.dt, cfg)
     moved = jnp.sqrt(jnp.sum((ego[:2] - sc.ego_state[:2]) ** 2))
+    nxt_scenario = sc.replace(ego_state=ego, vehicles=vehicles)
+    ran_red = state.ran_red
+    if cfg.scenario.family == "intersection":
+        ran_red = ran_red | signals.crossed_on_red(sc.signals, sc.lanes, sc.ego_box, nxt_scenario.ego_box,
+                                                   (state.step + 1) * cfg.dt, cfg.scenario.intersection.signals)
     nxt = state.replace(
-        scenario=sc.replace(ego_state=ego, vehicles=vehicles), key=key, step=state.step + 1,
+        scenario=nxt_scenario, key=key, step=state.step + 1, ran_red=ran_red,
         distance_travelled=state.distance_travelled + moved,
     )
     nxt = _judge(nxt, cfg)

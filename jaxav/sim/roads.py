@@ -30,6 +30,7 @@ quadrilateral beyond the taper.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import jax
@@ -114,3 +115,88 @@ def merge(num_lanes: int, lane_width: float, road_behind: float, road_ahead: flo
     taper = [(start, 0.0), (far, 0.0), (far, w), (end, w)]
     return (Lanes.from_polylines(lines, [w] * n, max_points=4),
             DrivableArea.from_polygons([x0, 0.0, x1, n * w], [taper], where="merge taper"))
+
+
+@dataclasses.dataclass(frozen=True)
+class Junction:
+    """A four-way junction built on the host (``intersection``): its lanes, drivable area
+    and, per lane, the signal group, stop line and exit from the junction (arc lengths)."""
+
+    lanes: Lanes
+    area: DrivableArea
+    group: np.ndarray  # [L] int32, signal group (0: main road, 1: cross road)
+    stop_s: np.ndarray  # [L] m, arc length of the stop line
+    exit_s: np.ndarray  # [L] m, arc length where the lane's centre line leaves the junction (and its chamfers)
+    walls: tuple[int, int]  # keep-out slots of the stop lines of groups 0 and 1 (masked in ``area``)
+    turns: tuple[tuple[int, int], ...]  # (turning route, the lane whose approach it shares) per route
+
+
+def _fillet(corner: tuple[float, float], into: tuple[float, float], out: tuple[float, float], radius: float,
+            segments: int) -> list[tuple[float, float]]:
+    """Points of the quarter circle of ``radius`` that joins a line arriving at ``corner``
+    along the unit direction ``into`` to one leaving it along ``out`` (perpendicular)."""
+    (cx, cy), (ix, iy), (ox, oy) = corner, into, out
+    centre = np.array([cx - radius * ix + radius * ox, cy - radius * iy + radius * oy])
+    start = np.array([cx - radius * ix, cy - radius * iy]) - centre
+    turn = 1.0 if ix * oy - iy * ox > 0.0 else -1.0  # left turns counter-clockwise
+    angles = np.arctan2(start[1], start[0]) + turn * np.linspace(0.0, 0.5 * np.pi, segments + 1)
+    return [(float(centre[0] + radius * np.cos(a)), float(centre[1] + radius * np.sin(a))) for a in angles]
+
+
+def _crossing_s(line: list[tuple[float, float]], axis: int, value: float) -> float:
+    """Arc length where the polyline ``line`` first reaches coordinate ``axis`` = ``value``."""
+    p = np.asarray(line)
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=-1))])
+    for i in range(len(p) - 1):
+        a, b = p[i, axis], p[i + 1, axis]
+        if (a - value) * (b - value) <= 0.0 and a != b:
+            return float(s[i] + (value - a) / (b - a) * (s[i + 1] - s[i]))
+    raise ValueError(f"lane does not reach {'xy'[axis]} = {value}")
+
+
+def intersection(num_lanes: int, lane_width: float, road_behind: float, road_ahead: float, centre_x: float,
+                 cross_lanes: int, cross_length: float, chamfer: float, turn_radius: float, setback: float
+                 ) -> Junction:
+    """The straight road (``num_lanes`` lanes along ``+x`` from ``-road_behind`` to
+    ``road_ahead``) crossed at ``x = centre_x`` by a one-way road of ``cross_lanes``
+    lanes along ``+y``, ``cross_length`` m beyond either edge of the main road; corners
+    cut by ``chamfer`` m. Lanes: the main road's (``0 .. num_lanes - 1``), the cross
+    road's (lane 0 its rightmost, at the east), then two turning routes of
+    ``turn_radius`` (a quarter circle of 6 chords): the main road's left lane turning
+    left into the cross road's left lane, and the cross road's right lane turning right
+    into the main road's lane 0. The area is the bounding box less the four corners
+    (convex pentagons), then two masked walls 1 m deep beyond each group's stop line,
+    ``setback`` m before the junction (``jaxav.sim.signals``)."""
+    w, n, m = lane_width, num_lanes, cross_lanes
+    width, cross = n * w, m * w
+    west, east = centre_x - 0.5 * cross, centre_x + 0.5 * cross
+    x0, x1, y0, y1 = -road_behind, road_ahead, -cross_length, width + cross_length
+    main = [[(x0, (i + 0.5) * w), (x1, (i + 0.5) * w)] for i in range(n)]
+    cross_x = [east - (j + 0.5) * w for j in range(m)]
+    cross_lines = [[(x, y0), (x, y1)] for x in cross_x]
+    top, left_x = (n - 0.5) * w, cross_x[-1]
+    left = [main[-1][0]] + _fillet((left_x, top), (1.0, 0.0), (0.0, 1.0), turn_radius, 6) + [(left_x, y1)]
+    right = [cross_lines[0][0]] + _fillet((cross_x[0], 0.5 * w), (0.0, 1.0), (1.0, 0.0), turn_radius, 6) + [
+        (x1, 0.5 * w)]
+    lines = main + cross_lines + [left, right]
+    lanes = Lanes.from_polylines(lines, [w] * len(lines), where="intersection lanes")
+    c, far_x0, far_x1, far_y0, far_y1 = chamfer, x0 - 1.0, x1 + 1.0, y0 - 1.0, y1 + 1.0
+    corners = [
+        [(far_x0, far_y0), (west, far_y0), (west, -c), (west - c, 0.0), (far_x0, 0.0)],  # south-west
+        [(far_x0, width), (west - c, width), (west, width + c), (west, far_y1), (far_x0, far_y1)],  # north-west
+        [(east, far_y0), (far_x1, far_y0), (far_x1, 0.0), (east + c, 0.0), (east, -c)],  # south-east
+        [(east, width + c), (east + c, width), (far_x1, width), (far_x1, far_y1), (east, far_y1)],  # north-east
+    ]
+    stop_x, stop_y = west - setback, -setback
+    walls = [[(stop_x, -c - 1.0), (stop_x + 1.0, -c - 1.0), (stop_x + 1.0, width + c + 1.0), (stop_x, width + c + 1.0)],
+             [(west - c - 1.0, stop_y), (east + c + 1.0, stop_y), (east + c + 1.0, stop_y + 1.0),
+              (west - c - 1.0, stop_y + 1.0)]]
+    area = DrivableArea.from_polygons([x0, y0, x1, y1], corners + walls, where="intersection area")
+    area = area.replace(valid=area.valid.at[4:].set(False))
+    group = np.array([0] * n + [1] * m + [0, 1], np.int32)
+    stop_s = np.array([_crossing_s(line, 0, stop_x) if g == 0 else _crossing_s(line, 1, stop_y)
+                       for line, g in zip(lines, group)])
+    exit_s = np.array([_crossing_s(line, 0, east) for line in main] + [_crossing_s(line, 1, width) for line in
+                      cross_lines] + [_crossing_s(left, 1, width + c), _crossing_s(right, 0, east + c)])
+    return Junction(lanes=lanes, area=area, group=group, stop_s=stop_s, exit_s=exit_s, walls=(4, 5),
+                    turns=((n + m, n - 1), (n + m + 1, n)))

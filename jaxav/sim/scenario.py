@@ -40,12 +40,30 @@ from jaxav.config import check_fields
 from jaxav.datatypes import DrivableArea, Lanes, Road
 from jaxav.sim import roads
 from jaxav.sim.dynamics import VehicleParams
+from jaxav.sim.signals import SignalConfig, Signals, stop_gaps
 from jaxav.sim.traffic import TrafficConfig, Vehicles, equilibrium_speeds, initial_speeds
 
 TRAFFIC_STARTS = ("idm_equilibrium", "headway_cap")
-FAMILIES = ("highway", "curve", "merge")
+FAMILIES = ("highway", "curve", "merge", "intersection")
 
 CLUTTER_BARRIER, CLUTTER_POLE, CLUTTER_WALL = 0, 1, 2
+
+
+@dataclasses.dataclass(frozen=True)
+class IntersectionConfig:
+    """The "intersection" family's junction (``roads.intersection``), its signals and turns."""
+
+    centre_x: float = 30.0  # m ahead of the ego start: the cross road's centre line
+    cross_lanes: int = 2  # lanes of the cross road (one way, along +y)
+    cross_length: float = 40.0  # m of cross road beyond either edge of the main road
+    chamfer: float = 4.0  # m cut off each corner
+    turn_radius: float = 8.0  # m, the turning routes' quarter circles
+    setback: float = 1.0  # m, stop lines before the junction
+    turn_prob: float = 0.3  # probability that a car approaching in a lane with a turning route takes it
+    turn_speed: float = 5.0  # m/s, desired speed of a turning car at most (3 m/s^2 sideways at 8 m)
+    ego_turn_prob: float = 0.5  # probability that the ego's goal is on the cross road (a left turn)
+    goal_beyond: tuple[float, float] = (8.0, 25.0)  # m past the junction along the goal lane
+    signals: SignalConfig = SignalConfig()
 
 
 @dataclasses.dataclass(frozen=True)
@@ -57,6 +75,7 @@ class ScenarioConfig:
     curve_segment: float = 10.0  # m, longest chord of the "curve" family's polygonal road
     merge_start: float = 30.0  # m ahead of the ego where the "merge" family's ramp (lane 0) starts to taper ...
     merge_length: float = 30.0  # m ... over this length, onto lane 1
+    intersection: IntersectionConfig = IntersectionConfig()  # the "intersection" family's junction
     num_lanes: int = 4
     lane_width: float = 3.6  # m
     road_behind: float = 30.0  # m of road behind the ego start
@@ -101,6 +120,14 @@ class ScenarioConfig:
             (self.merge_start > 0.0 and self.merge_length > 0.0, "merge_start",
              "the ramp must end ahead of the ego (merge_start and merge_length positive)"),
             (self.merge_start + self.merge_length < self.road_ahead, "merge_length", "must end on the road"),
+            (self.intersection.centre_x - 0.5 * self.intersection.cross_lanes * self.lane_width
+             - self.intersection.turn_radius > 0.5 * self.ego_size[0] + self.ego_clearance, "intersection",
+             "centre_x must leave the turning route's curve ahead of the ego"),
+            (self.intersection.centre_x + 0.5 * self.intersection.cross_lanes * self.lane_width
+             + self.intersection.goal_beyond[1] < self.road_ahead, "intersection", "goal_beyond must end on the road"),
+            (self.intersection.chamfer + self.intersection.goal_beyond[1] < self.intersection.cross_length,
+             "intersection", "goal_beyond must end on the cross road (cross_length)"),
+            (self.intersection.cross_lanes >= 1, "intersection", "cross_lanes must be at least 1"),
         ]
         check_fields(self, checks)
 
@@ -124,6 +151,7 @@ class Scenario:
 
     lanes: Lanes  # the lane centre lines (traffic keeps them; the planner's stop returns to them)
     area: DrivableArea  # the road's drivable area (leaving it is off road)
+    signals: Signals  # the junction's traffic signals (none off the "intersection" family)
     ego_state: jax.Array  # [4] (x, y, yaw, v), reference point at the box centre
     ego_size: jax.Array  # [3] (l, w, h)
     ego_lane: jax.Array  # [] int32
@@ -148,12 +176,15 @@ def _car_sizes(key: jax.Array, n: int, cfg: ScenarioConfig) -> jax.Array:
 
 
 def _sample_vehicles(key: jax.Array, cfg: ScenarioConfig, lanes: Lanes, ego_lane: jax.Array,
-                     ego_s: jax.Array) -> Vehicles:
-    """Places ``max_vehicles`` slots lane by lane (slot i in lane i % num_lanes) with
-    random gaps along the lane's arc length, then keeps a random number of them that fit
-    on the road and leave the ego's neighbourhood (at ``ego_s [L]`` on each lane) free."""
-    v, n_lanes = cfg.max_vehicles, cfg.num_lanes
-    k_size, k_gap, k_off, k_yaw, k_speed, k_stop, k_count, k_perm, k_start = jax.random.split(key, 9)
+                     ego_s: jax.Array, junction: roads.Junction | None) -> Vehicles:
+    """Places ``max_vehicles`` slots lane by lane (slot i in lane i % n, the ``n`` lanes
+    the road's own, and at a junction the cross road's too) with random gaps along the
+    lane's arc length, then keeps a random number of them that fit on the road, leave
+    the ego's neighbourhood (at ``ego_s [L]`` on each lane) free and, at a junction, are
+    clear of it (``_clear_of_junction``); there some approaching cars take a turning route."""
+    v = cfg.max_vehicles
+    n_lanes = cfg.num_lanes + (cfg.intersection.cross_lanes if junction is not None else 0)
+    k_size, k_gap, k_off, k_yaw, k_speed, k_stop, k_count, k_perm, k_start, k_turn = jax.random.split(key, 10)
     sizes = _car_sizes(k_size, v, cfg)
     slot = jnp.arange(v)
     lane = (slot % n_lanes).astype(jnp.int32)
@@ -179,6 +210,9 @@ def _sample_vehicles(key: jax.Array, cfg: ScenarioConfig, lanes: Lanes, ego_lane
     ego_half = 0.5 * cfg.ego_size[0] + cfg.ego_clearance
     clear_of_ego = (lane != ego_lane) | (jnp.abs(s - ego_s[lane]) > ego_half + 0.5 * sizes[:, 0])
     candidate = on_road & clear_of_ego & ((lane != 0) | (cfg.family != "merge"))  # the ramp is the ego's
+    if junction is not None:
+        candidate = candidate & _clear_of_junction(junction, lane, s, sizes[:, 0])
+        lane, desired = _take_turns(k_turn, cfg.intersection, junction, lane, s + 0.5 * sizes[:, 0], desired)
     # Keep a random subset of `count` candidates (random priority, candidates first).
     count = jax.random.randint(k_count, (), cfg.num_vehicles[0], cfg.num_vehicles[1] + 1)
     priority = jnp.where(candidate, jax.random.uniform(k_perm, (v,)), 2.0)
@@ -188,10 +222,33 @@ def _sample_vehicles(key: jax.Array, cfg: ScenarioConfig, lanes: Lanes, ego_lane
     # `speed` is set consistently with the headway by `sample`
 
 
+JUNCTION_CLEARANCE = 2.0  # m, a car's front at least this far before its stop line at the start (IDM's jam gap)
+
+
+def _clear_of_junction(junction: roads.Junction, lane: jax.Array, s: jax.Array, length: jax.Array) -> jax.Array:
+    """``[V]`` bool: a car of ``length`` at arc length ``s`` on ``lane`` is not in the
+    junction: its front ``JUNCTION_CLEARANCE`` before the stop line, or its rear past the exit."""
+    stop, out = jnp.asarray(junction.stop_s, jnp.float32)[lane], jnp.asarray(junction.exit_s, jnp.float32)[lane]
+    return (s + 0.5 * length <= stop - JUNCTION_CLEARANCE) | (s - 0.5 * length >= out)
+
+
+def _take_turns(key: jax.Array, cfg: IntersectionConfig, junction: roads.Junction, lane: jax.Array,
+                front: jax.Array, desired: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Lanes ``[V]`` and desired speeds ``[V]``: with probability ``turn_prob`` a car whose
+    ``front`` is before the stop line of a lane a turning route starts from takes that
+    route (they share the approach, so its arc length is the same), at ``turn_speed`` at most."""
+    turn = jax.random.uniform(key, lane.shape) < cfg.turn_prob
+    out = lane
+    for route, start in junction.turns:
+        out = jnp.where(turn & (lane == start) & (front < junction.stop_s[start]), route, out)
+    turning = out != lane
+    return out.astype(jnp.int32), jnp.where(turning, jnp.minimum(desired, cfg.turn_speed), desired)
+
+
 def _sample_clutter(key: jax.Array, cfg: ScenarioConfig, lanes: Lanes) -> Clutter:
     """Roadside objects beyond both road edges (placed off the outermost lanes by arc
     length): guard-rail barriers just off the edge, poles a little further out, and
-    walls further still."""
+    walls further still; at a junction, none across the cross road."""
     o = cfg.max_clutter
     k_kind, k_s, k_side, k_off, k_len, k_valid = jax.random.split(key, 6)
     kind = jax.random.randint(k_kind, (o,), 0, 3).astype(jnp.int32)
@@ -207,6 +264,10 @@ def _sample_clutter(key: jax.Array, cfg: ScenarioConfig, lanes: Lanes) -> Clutte
     xy, heading = jax.vmap(lanes.pose_at)(lane, s, jnp.where(side, beyond, -beyond))
     boxes = jnp.concatenate([xy, jnp.stack([0.5 * height, length, width, height, heading], -1)], -1)
     valid = jax.random.uniform(k_valid, (o,)) < cfg.clutter_prob
+    if cfg.family == "intersection":
+        j = cfg.intersection
+        reach = 0.5 * j.cross_lanes * cfg.lane_width + j.chamfer + 0.5 * length + 1.0
+        valid = valid & (jnp.abs(xy[:, 0] - j.centre_x) > reach)
     return Clutter(boxes=boxes, kind=kind, valid=valid)
 
 
@@ -220,9 +281,19 @@ def road_of(cfg: ScenarioConfig) -> Road:
     )
 
 
+def junction_of(cfg: ScenarioConfig) -> roads.Junction:
+    """The "intersection" family's junction (static: built on the host)."""
+    j = cfg.intersection
+    return roads.intersection(cfg.num_lanes, cfg.lane_width, cfg.road_behind, cfg.road_ahead, j.centre_x,
+                              j.cross_lanes, j.cross_length, j.chamfer, j.turn_radius, j.setback)
+
+
 def lanes_and_area(key: jax.Array, cfg: ScenarioConfig) -> tuple[Lanes, DrivableArea]:
     """The lanes and the drivable area of one road of ``cfg``'s family (``key`` draws the
     curve's radius and direction)."""
+    if cfg.family == "intersection":
+        junction = junction_of(cfg)
+        return junction.lanes, junction.area
     if cfg.family == "highway":
         road = road_of(cfg)
         return Lanes.from_road(road, cfg.num_lanes), DrivableArea.from_road(road)
@@ -231,6 +302,24 @@ def lanes_and_area(key: jax.Array, cfg: ScenarioConfig) -> tuple[Lanes, Drivable
                            cfg.merge_length)
     u = roads.vertex_u(cfg.road_behind, cfg.road_ahead, cfg.curve_segment)
     return roads.curve(u, cfg.num_lanes, cfg.lane_width, roads.curvature_of(key, cfg.curve_radius))
+
+
+def _junction_goal(key: jax.Array, cfg: ScenarioConfig, ego_lane: jax.Array, goal_lane: jax.Array,
+                   ego_s: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """The ego's lane, goal lane and goal arc length at a junction: with probability
+    ``ego_turn_prob`` a left turn (from one of the two leftmost lanes to the cross road's
+    left lane), else straight on into the adjacent lane (as drawn); ``goal_beyond`` past
+    the junction either way."""
+    j, n = cfg.intersection, cfg.num_lanes
+    k_turn, k_lane, k_beyond = jax.random.split(key, 3)
+    turn = jax.random.bernoulli(k_turn, j.ego_turn_prob)
+    beyond = jax.random.uniform(k_beyond, (), minval=j.goal_beyond[0], maxval=j.goal_beyond[1])
+    cross_left = n + j.cross_lanes - 1  # where the left turn's route goes (roads.intersection)
+    turn_lane = (n - 1 - jax.random.bernoulli(k_lane).astype(jnp.int32)).astype(jnp.int32)
+    turn_s = j.cross_length + n * cfg.lane_width + j.chamfer  # past the junction's chamfers on the cross lane
+    straight_s = ego_s[goal_lane] + j.centre_x + 0.5 * j.cross_lanes * cfg.lane_width
+    return (jnp.where(turn, turn_lane, ego_lane), jnp.where(turn, cross_left, goal_lane).astype(jnp.int32),
+            jnp.where(turn, turn_s, straight_s) + beyond)
 
 
 def sample(key: jax.Array, cfg: ScenarioConfig) -> Scenario:
@@ -247,23 +336,41 @@ def sample(key: jax.Array, cfg: ScenarioConfig) -> Scenario:
     # Every family starts the ego at (0, lane centre) heading +x (roads.bend); its arc length on each lane:
     centre_y = (jnp.arange(cfg.num_lanes) + 0.5) * cfg.lane_width
     ego_s = jax.vmap(lambda lane, y: lanes.frenet_on(lane, jnp.stack([0.0, y]))[0])(jnp.arange(cfg.num_lanes), centre_y)
+    goal_s = ego_s[goal_lane] + goal_distance
+    junction = junction_of(cfg) if cfg.family == "intersection" else None
+    signals = Signals.none(lanes.valid.shape[0])
+    if junction is not None:
+        k_junction = jax.random.fold_in(k_lane, 2)
+        ego_lane, goal_lane, goal_s = _junction_goal(k_junction, cfg, ego_lane, goal_lane, ego_s)
+        offset = jax.random.uniform(jax.random.fold_in(k_lane, 3), (), maxval=cfg.intersection.signals.cycle)
+        signals = Signals(stop_s=jnp.asarray(junction.stop_s, jnp.float32), group=jnp.asarray(junction.group),
+                          wall=jnp.asarray(junction.walls, jnp.int32), offset=offset)
+        ego_s = jnp.concatenate([ego_s, jnp.zeros(lanes.valid.shape[0] - cfg.num_lanes)])
     ego_speed = jax.random.uniform(k_speed, (), minval=cfg.ego_speed_range[0], maxval=cfg.ego_speed_range[1])
     ego_state = jnp.stack([0.0, centre_y[ego_lane], 0.0, ego_speed])
-    goal_xy, goal_yaw = lanes.pose_at(goal_lane, ego_s[goal_lane] + goal_distance, jnp.zeros(()))
+    goal_xy, goal_yaw = lanes.pose_at(goal_lane, goal_s, jnp.zeros(()))
     scenario = Scenario(
         lanes=lanes,
         area=area,
+        signals=signals,
         ego_state=ego_state,
         ego_size=jnp.asarray(cfg.ego_size, jnp.float32),
         ego_lane=ego_lane,
         goal=jnp.concatenate([goal_xy, goal_yaw[None]]),
         goal_lane=goal_lane,
-        vehicles=_sample_vehicles(k_veh, cfg, lanes, ego_lane, ego_s),
+        vehicles=_sample_vehicles(k_veh, cfg, lanes, ego_lane, ego_s, junction),
         clutter=_sample_clutter(k_clut, cfg, lanes),
     )
     if cfg.traffic_start == "headway_cap":
         speed = initial_speeds(scenario.vehicles, scenario.ego_box, ego_speed, lanes, cfg.traffic)
     else:
-        speed, ego_speed = equilibrium_speeds(scenario.vehicles, scenario.ego_box, ego_speed, lanes, cfg.traffic)
+        stop_gap = None
+        if junction is not None:  # every driver before a line that is not green stops there (at rest it can)
+            v = scenario.vehicles
+            boxes = jnp.concatenate([v.boxes, scenario.ego_box[None]])
+            stop_gap = stop_gaps(signals, lanes, jnp.concatenate([v.lane, ego_lane[None]]), boxes,
+                                 jnp.zeros(boxes.shape[0]), jnp.zeros(()), cfg.intersection.signals)
+        speed, ego_speed = equilibrium_speeds(scenario.vehicles, scenario.ego_box, ego_speed, lanes, cfg.traffic,
+                                              stop_gap)
     return scenario.replace(ego_state=scenario.ego_state.at[3].set(ego_speed),
                             vehicles=scenario.vehicles.replace(speed=speed))

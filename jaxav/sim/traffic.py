@@ -130,11 +130,22 @@ def _with_ego(vehicles: Vehicles, ego_box: jax.Array, ego_speed: jax.Array, lane
             jnp.concatenate([vehicles.lane, ego_lane[None]]))
 
 
-def leaders(vehicles: Vehicles, ego_box: jax.Array, ego_speed: jax.Array, lanes: Lanes, cfg: TrafficConfig):
-    """Gap and speed ``[V]`` of each vehicle's leader in its lane, the ego included among the candidates."""
+def leaders(vehicles: Vehicles, ego_box: jax.Array, ego_speed: jax.Array, lanes: Lanes, cfg: TrafficConfig,
+            stop_gap: jax.Array | None = None):
+    """Gap and speed ``[V]`` of each vehicle's leader in its lane, the ego included among
+    the candidates, and a stop line ``stop_gap [V]`` m ahead (``jaxav.sim.signals.stop_gaps``;
+    +inf: none) as a leader at rest when it is nearer."""
     others, others_speed, others_valid, _ = _with_ego(vehicles, ego_box, ego_speed, lanes)
     gap, leader = lane_leaders(vehicles.lane, others, others_valid, lanes, cfg)
-    return gap, others_speed[leader]
+    return _with_stop_line(gap, others_speed[leader], stop_gap)
+
+
+def _with_stop_line(gap: jax.Array, leader_speed: jax.Array, stop_gap: jax.Array | None):
+    """``gap`` and ``leader_speed`` with a leader at rest ``stop_gap`` ahead where that is nearer."""
+    if stop_gap is None:
+        return gap, leader_speed
+    line = stop_gap < gap
+    return jnp.where(line, stop_gap, gap), jnp.where(line, 0.0, leader_speed)
 
 
 def initial_speeds(vehicles: Vehicles, ego_box: jax.Array, ego_speed: jax.Array, lanes: Lanes,
@@ -170,7 +181,7 @@ def _fastest_without_braking(desired: jax.Array, gap: jax.Array, leader_speed: j
 
 
 def equilibrium_speeds(vehicles: Vehicles, ego_box: jax.Array, ego_desired: jax.Array, lanes: Lanes,
-                       cfg: TrafficConfig) -> tuple[jax.Array, jax.Array]:
+                       cfg: TrafficConfig, stop_gap: jax.Array | None = None) -> tuple[jax.Array, jax.Array]:
     """Starting speeds of the vehicles ``[V]`` and the ego ``[]`` in IDM equilibrium,
     the ego included as one more driver with desired speed ``ego_desired``: each takes
     the largest speed up to its desired one at which IDM does not brake (acceleration
@@ -179,13 +190,16 @@ def equilibrium_speeds(vehicles: Vehicles, ego_box: jax.Array, ego_desired: jax.
     stopped one it approaches at the speed at which IDM starts braking, and nobody
     brakes at t = 0. Leaders' speeds are
     resolved front to back (a fixed point of ``v_i = fastest(v_leader(i))``, reached
-    after at most ``V + 1`` rounds since the speeds only decrease)."""
+    after at most ``V + 1`` rounds since the speeds only decrease). A stop line
+    ``stop_gap [V + 1]`` m ahead (the ego last; ``leaders``) is a leader at rest."""
     boxes, _, valid, lane = _with_ego(vehicles, ego_box, ego_desired, lanes)
     desired = jnp.concatenate([vehicles.desired_speed, ego_desired[None]])
     gap, leader = lane_leaders(lane, boxes, valid, lanes, cfg)
+    line = jnp.zeros(gap.shape, bool) if stop_gap is None else stop_gap < gap
+    gap = jnp.where(line, stop_gap, gap) if stop_gap is not None else gap
 
     def round_(_, speed):
-        lead = jnp.where(jnp.isfinite(gap), speed[leader], jnp.inf)
+        lead = jnp.where(line, 0.0, jnp.where(jnp.isfinite(gap), speed[leader], jnp.inf))
         # Behind a moving leader no faster than it (so the gap holds); behind a stopped
         # one at the approach speed at which IDM starts to brake.
         cap = jnp.where(lead > 0.0, lead, jnp.inf)
@@ -196,18 +210,19 @@ def equilibrium_speeds(vehicles: Vehicles, ego_box: jax.Array, ego_desired: jax.
 
 
 def step(vehicles: Vehicles, ego_box: jax.Array, ego_speed: jax.Array, lanes: Lanes, dt: float,
-         cfg: TrafficConfig) -> Vehicles:
+         cfg: TrafficConfig, stop_gap: jax.Array | None = None) -> Vehicles:
     """Advances every vehicle by ``dt`` seconds along its heading.
 
     Args:
       vehicles: the traffic (capacity ``V``), each in its lane of ``lanes``.
       ego_box: ``[7]`` the ego box, a possible leader.
       ego_speed: ``[]`` the ego speed.
+      stop_gap: ``[V]`` m to the stop line each vehicle must stop at (``leaders``), or None.
     """
     if cfg.model == "constant_velocity":
         speed = vehicles.speed
     elif cfg.model == "idm":
-        gap, leader_speed = leaders(vehicles, ego_box, ego_speed, lanes, cfg)
+        gap, leader_speed = leaders(vehicles, ego_box, ego_speed, lanes, cfg, stop_gap)
         accel = idm_acceleration(vehicles.speed, vehicles.desired_speed, gap, leader_speed, cfg)
         speed = jnp.maximum(vehicles.speed + accel * dt, 0.0)
     else:

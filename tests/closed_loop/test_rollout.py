@@ -79,11 +79,12 @@ def test_surrogate_closed_loop_runs_cc_rrt(scenes, surrogate):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("family", ["curve", "merge"])
+@pytest.mark.parametrize("family", ["curve", "merge", "intersection"])
 def test_the_closed_loop_runs_on_roads_that_are_not_straight(family):
     """PU-RRT (small trees, ground-truth beliefs) on two scenes of each family, batched
-    like the highway's: the episodes' invariants, the ego on the drivable area and off
-    every car at every executed step (``env`` judged it), and moving along its lane."""
+    like the highway's: the episodes' invariants, the ego on the drivable area, off
+    every car and never over a stop line on red at every executed step (``env`` judged
+    it), and moving along its lane."""
     curve = ScenarioConfig(family=family, num_vehicles=(4, 8))
     keys = jax.random.split(jax.random.key(3), 2)
     scenes = jax.vmap(lambda k: sample(k, curve))(jax.random.split(jax.random.key(6), 2))
@@ -92,6 +93,7 @@ def test_the_closed_loop_runs_on_roads_that_are_not_straight(family):
     ep = cl.make_rollout(cfg, make_perceive(cfg.perception))(keys, scenes)
     check_episodes(ep, cfg)
     assert not np.asarray(ep.off_road).any() and not np.asarray(ep.collided).any()
+    assert not np.asarray(ep.ran_red).any()
     for i in range(2):
         lanes = jax.tree.map(lambda x: x[i], scenes.lanes)
         start, end = np.asarray(ep.ego[i, 0, :2]), np.asarray(ep.ego[i, int(ep.steps[i]), :2])
@@ -251,7 +253,8 @@ def _episodes(collided, reached, risk, executed, distance, contact_lon=None, per
     return cl.Episodes(
         ego=np.zeros((b, s + 1, 4)), executed=np.asarray(executed), risk=np.asarray(risk, float),
         clearance=np.ones((b, s)), collided=np.asarray(collided), reached=np.asarray(reached),
-        off_road=np.zeros(b, bool), steps=np.asarray(executed).sum(1), distance_travelled=np.asarray(distance, float),
+        off_road=np.zeros(b, bool), ran_red=np.zeros(b, bool), steps=np.asarray(executed).sum(1),
+        distance_travelled=np.asarray(distance, float),
         goal=np.zeros((b, 2)), start_clearance=np.full(b, 2.0), status=np.zeros((b, 1), int),
         reused=np.zeros((b, 1), bool), iterations=zeros, triggered=np.zeros((b, 1), bool), contact=contact,
         contact_perceived=np.ones(b, bool) if perceived is None else np.asarray(perceived),

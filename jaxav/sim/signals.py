@@ -1,0 +1,137 @@
+"""Fixed-time traffic signals at a junction: the right of way of crossing traffic.
+
+Two signal groups, ``0`` (the main road's approaches) and ``1`` (the cross road's), run
+one cycle of ``SignalConfig.cycle`` s: group 0 green, amber, all red, group 1 green,
+amber, all red (``lights``). The all-red interval lets a car that entered at the end of
+amber clear the junction before the crossing group's green. Each lane of the scene's
+``Lanes`` belongs to a group (or none, ``-1``) and has its stop line at arc length
+``Signals.stop_s``.
+
+A driver whose light is not green stops at the line if it still can (``must_stop``):
+its front is at most ``STOP_TOLERANCE`` m past the line and it can brake to rest
+before the line at ``SignalConfig.stop_decel``; otherwise it has committed and drives
+on (the amber "dilemma zone" rule). Traffic stops for the line as for a stopped leader
+there (``stop_gaps``, the IDM's virtual leader); the ego's planner is told by the
+drivable area: the keep-out polygon ``Signals.wall[g]`` across group ``g``'s approach,
+masked in the scene's area, is switched on in the area the planner gets
+(``planner_area``) while the ego must stop. Entering the junction on red is recorded
+(``crossed_on_red``), whoever drove.
+
+Families without a junction have no groups (``Signals.none``): nothing stops.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from jaxav.config import check_fields
+from jaxav.datatypes import DrivableArea, Lanes
+
+GREEN, AMBER, RED = 0, 1, 2
+NUM_GROUPS = 2
+STOP_TOLERANCE = 1.0  # m a front may be past its line and still stop (a car held at the line, nudged over)
+
+
+@dataclasses.dataclass(frozen=True)
+class SignalConfig:
+    """The fixed-time plan (hashable)."""
+
+    green: tuple[float, float] = (8.0, 6.0)  # s of green of group 0 (main road) and group 1 (cross road)
+    amber: float = 3.0  # s
+    all_red: float = 2.0  # s after each amber, before the other group's green
+    stop_decel: float = 4.0  # m/s^2: a driver who can stop before the line at this braking stops at amber
+
+    def __post_init__(self):
+        check_fields(self, [
+            (len(self.green) == NUM_GROUPS and min(self.green) > 0.0, "green", "must be two positive durations"),
+            (self.amber >= 0.0 and self.all_red >= 0.0, "amber", "amber and all_red must not be negative"),
+            (self.stop_decel > 0.0, "stop_decel", "must be positive"),
+        ])  # fmt: skip
+
+    @property
+    def cycle(self) -> float:
+        """s of one cycle."""
+        return sum(self.green) + NUM_GROUPS * (self.amber + self.all_red)
+
+
+@struct.dataclass
+class Signals:
+    """The signals of one scene (``L`` lanes, ``G = NUM_GROUPS`` groups)."""
+
+    stop_s: jax.Array  # [L] m, arc length of each lane's stop line (inf: none)
+    group: jax.Array  # [L] int32, the signal group of each lane (-1: none)
+    wall: jax.Array  # [G] int32, the keep-out slot of the scene's DrivableArea at group g's stop line (-1: none)
+    offset: jax.Array  # [] s, the time in the cycle at the episode's t = 0
+
+    @classmethod
+    def none(cls, num_lanes: int) -> "Signals":
+        """No junction: no lane has a signal."""
+        return cls(stop_s=jnp.full(num_lanes, jnp.inf, jnp.float32), group=jnp.full(num_lanes, -1, jnp.int32),
+                   wall=jnp.full(NUM_GROUPS, -1, jnp.int32), offset=jnp.zeros((), jnp.float32))
+
+
+def lights(signals: Signals, time: jax.Array, cfg: SignalConfig) -> jax.Array:
+    """``[G]`` int32: GREEN, AMBER or RED of each group ``time`` s into the episode."""
+    t = jnp.mod(time + signals.offset, cfg.cycle)
+    out = []
+    start = 0.0
+    for g in range(NUM_GROUPS):
+        into = t - start
+        out.append(jnp.where((into >= 0.0) & (into < cfg.green[g]), GREEN,
+                             jnp.where((into >= cfg.green[g]) & (into < cfg.green[g] + cfg.amber), AMBER, RED)))
+        start += cfg.green[g] + cfg.amber + cfg.all_red
+    return jnp.stack(out).astype(jnp.int32)
+
+
+def must_stop(light: jax.Array, gap: jax.Array, speed: jax.Array, cfg: SignalConfig) -> jax.Array:
+    """bool (elementwise): a driver ``gap`` m before its stop line (front to line;
+    negative past it) at ``speed`` stops there (module docstring)."""
+    can_stop = (gap >= -STOP_TOLERANCE) & (speed**2 <= 2.0 * cfg.stop_decel * jnp.maximum(gap, 0.0) + 1e-6)
+    return (light != GREEN) & can_stop
+
+
+def _front_gap(signals: Signals, lanes: Lanes, lane: jax.Array, box: jax.Array) -> jax.Array:
+    """``[]`` m from the front of ``box [7]`` (along lane ``lane``) to that lane's stop line."""
+    s, _, _ = lanes.frenet_on(lane, box[:2])
+    return signals.stop_s[lane] - (s + 0.5 * box[3])
+
+
+def stop_gaps(signals: Signals, lanes: Lanes, lane: jax.Array, boxes: jax.Array, speed: jax.Array,
+              time: jax.Array, cfg: SignalConfig) -> jax.Array:
+    """``[N]`` m: for drivers ``boxes [N, 7]`` at ``speed [N]`` in lanes ``lane [N]``, the
+    gap to the stop line each must stop at now (``must_stop``), +inf where none."""
+    light = lights(signals, time, cfg)
+    group = signals.group[lane]
+    gap = jax.vmap(lambda l, b: _front_gap(signals, lanes, l, b))(lane, boxes)
+    stop = (group >= 0) & must_stop(light[jnp.maximum(group, 0)], gap, speed, cfg)
+    return jnp.where(stop, jnp.maximum(gap, 0.0), jnp.inf)
+
+
+def planner_area(area: DrivableArea, signals: Signals, lanes: Lanes, ego_box: jax.Array, ego_speed: jax.Array,
+                 time: jax.Array, cfg: SignalConfig) -> DrivableArea:
+    """The drivable area the ego's planner gets ``time`` s into the episode: the scene's
+    ``area`` with the wall of the ego's signal group switched on while the ego must stop
+    at its line (``must_stop``; the ego's lane is its nearest)."""
+    if area.capacity == 0:
+        return area
+    lane = lanes.nearest(ego_box[:2])[0]
+    group = signals.group[lane]
+    gap = _front_gap(signals, lanes, lane, ego_box)
+    stop = (group >= 0) & must_stop(lights(signals, time, cfg)[jnp.maximum(group, 0)], gap, ego_speed, cfg)
+    wall = signals.wall[jnp.maximum(group, 0)]
+    return area.replace(valid=area.valid | (stop & (wall >= 0) & (jnp.arange(area.capacity) == wall)))
+
+
+def crossed_on_red(signals: Signals, lanes: Lanes, before: jax.Array, after: jax.Array, time: jax.Array,
+                   cfg: SignalConfig) -> jax.Array:
+    """``[]`` bool: the box moving from ``before [7]`` to ``after [7]`` over the step that
+    ends ``time`` s into the episode passed its stop line (front, along its lane at
+    ``before``) while its light was red."""
+    lane = lanes.nearest(before[:2])[0]
+    group = signals.group[lane]
+    crossed = (_front_gap(signals, lanes, lane, before) >= 0.0) & (_front_gap(signals, lanes, lane, after) < 0.0)
+    return (group >= 0) & crossed & (lights(signals, time, cfg)[jnp.maximum(group, 0)] == RED)
