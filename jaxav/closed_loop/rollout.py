@@ -319,7 +319,7 @@ def cycle_problem(scenario: Scenario, belief: ObstacleBelief, risk_bound: jax.Ar
     while it must stop there (``signals.planner_area``)."""
     problem = problem_with_beliefs(scenario, cfg.planner, belief)
     area = signals.planner_area(scenario.area, scenario.signals, scenario.lanes, scenario.ego_box,
-                                scenario.ego_state[3], time, cfg.env.scenario.intersection.signals)
+                                scenario.ego_state[3], time)
     return problem.replace(risk_bound=risk_bound, goal_radius=jnp.asarray(cfg.aim_radius, jnp.float32), area=area)
 
 

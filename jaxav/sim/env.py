@@ -122,9 +122,8 @@ def move_traffic(scenario: Scenario, time: jax.Array, cfg: EnvConfig) -> traffic
     a possible leader and, at a junction, each driver stopping at its line where it
     must (``signals.stop_gaps``)."""
     v, stop_gap = scenario.vehicles, None
-    if cfg.scenario.family == "intersection":
-        stop_gap = signals.stop_gaps(scenario.signals, scenario.lanes, v.lane, v.boxes, v.speed, time,
-                                     cfg.scenario.intersection.signals)
+    if scenario.signals.active:
+        stop_gap = signals.stop_gaps(scenario.signals, scenario.lanes, v.lane, v.boxes, v.speed, time)
     return traffic.step(v, scenario.ego_box, scenario.ego_state[3], scenario.lanes, cfg.dt, cfg.scenario.traffic,
                         stop_gap)
 
@@ -145,9 +144,9 @@ def step(state: EnvState, control: jax.Array, cfg: EnvConfig) -> EnvState:
     moved = jnp.sqrt(jnp.sum((ego[:2] - sc.ego_state[:2]) ** 2))
     nxt_scenario = sc.replace(ego_state=ego, vehicles=vehicles)
     ran_red = state.ran_red
-    if cfg.scenario.family == "intersection":
+    if sc.signals.active:
         ran_red = ran_red | signals.crossed_on_red(sc.signals, sc.lanes, sc.ego_box, nxt_scenario.ego_box,
-                                                   (state.step + 1) * cfg.dt, cfg.scenario.intersection.signals)
+                                                   (state.step + 1) * cfg.dt)
     nxt = state.replace(
         scenario=nxt_scenario, key=key, step=state.step + 1, ran_red=ran_red,
         distance_travelled=state.distance_travelled + moved,

@@ -343,8 +343,7 @@ def sample(key: jax.Array, cfg: ScenarioConfig) -> Scenario:
         k_junction = jax.random.fold_in(k_lane, 2)
         ego_lane, goal_lane, goal_s = _junction_goal(k_junction, cfg, ego_lane, goal_lane, ego_s)
         offset = jax.random.uniform(jax.random.fold_in(k_lane, 3), (), maxval=cfg.intersection.signals.cycle)
-        signals = Signals(stop_s=jnp.asarray(junction.stop_s, jnp.float32), group=jnp.asarray(junction.group),
-                          wall=jnp.asarray(junction.walls, jnp.int32), offset=offset)
+        signals = Signals.of(cfg.intersection.signals, junction.stop_s, junction.group, junction.walls, offset)
         ego_s = jnp.concatenate([ego_s, jnp.zeros(lanes.valid.shape[0] - cfg.num_lanes)])
     ego_speed = jax.random.uniform(k_speed, (), minval=cfg.ego_speed_range[0], maxval=cfg.ego_speed_range[1])
     ego_state = jnp.stack([0.0, centre_y[ego_lane], 0.0, ego_speed])
@@ -369,7 +368,7 @@ def sample(key: jax.Array, cfg: ScenarioConfig) -> Scenario:
             v = scenario.vehicles
             boxes = jnp.concatenate([v.boxes, scenario.ego_box[None]])
             stop_gap = stop_gaps(signals, lanes, jnp.concatenate([v.lane, ego_lane[None]]), boxes,
-                                 jnp.zeros(boxes.shape[0]), jnp.zeros(()), cfg.intersection.signals)
+                                 jnp.zeros(boxes.shape[0]), jnp.zeros(()))
         speed, ego_speed = equilibrium_speeds(scenario.vehicles, scenario.ego_box, ego_speed, lanes, cfg.traffic,
                                               stop_gap)
     return scenario.replace(ego_state=scenario.ego_state.at[3].set(ego_speed),

@@ -7,17 +7,21 @@ amber clear the junction before the crossing group's green. Each lane of the sce
 ``Lanes`` belongs to a group (or none, ``-1``) and has its stop line at arc length
 ``Signals.stop_s``.
 
-A driver whose light is not green stops at the line if it still can (``must_stop``):
-its front is at most ``STOP_TOLERANCE`` m past the line and it can brake to rest
-before the line at ``SignalConfig.stop_decel``; otherwise it has committed and drives
-on (the amber "dilemma zone" rule). Traffic stops for the line as for a stopped leader
+A driver stops at the line (``must_stop``) while its front is at most
+``STOP_TOLERANCE`` m past it (the stop lines lie that far before the junction) and its
+light is red, or amber and it can brake to rest before the line at
+``SignalConfig.stop_decel``; at amber a driver that cannot has committed and drives on
+(the "dilemma zone" rule; the amber is long enough for it to pass the line). Traffic stops for the line as for a stopped leader
 there (``stop_gaps``, the IDM's virtual leader); the ego's planner is told by the
 drivable area: the keep-out polygon ``Signals.wall[g]`` across group ``g``'s approach,
 masked in the scene's area, is switched on in the area the planner gets
 (``planner_area``) while the ego must stop. Entering the junction on red is recorded
 (``crossed_on_red``), whoever drove.
 
-Families without a junction have no groups (``Signals.none``): nothing stops.
+The plan's timing travels with the scene (``Signals``' arrays, from ``SignalConfig``
+when it is sampled), so the world needs no configuration to run it; ``Signals.active``
+(static) says whether the scene has signals at all: families without a junction have
+none (``Signals.none``), and nothing there computes or stops for them.
 """
 
 from __future__ import annotations
@@ -33,7 +37,7 @@ from jaxav.datatypes import DrivableArea, Lanes
 
 GREEN, AMBER, RED = 0, 1, 2
 NUM_GROUPS = 2
-STOP_TOLERANCE = 1.0  # m a front may be past its line and still stop (a car held at the line, nudged over)
+STOP_TOLERANCE = 1.0  # m a front may be past its line and still stop: the stop lines' setback from the junction
 
 
 @dataclasses.dataclass(frozen=True)
@@ -60,38 +64,50 @@ class SignalConfig:
 
 @struct.dataclass
 class Signals:
-    """The signals of one scene (``L`` lanes, ``G = NUM_GROUPS`` groups)."""
+    """The signals of one scene (``L`` lanes, ``G = NUM_GROUPS`` groups) and their plan."""
 
     stop_s: jax.Array  # [L] m, arc length of each lane's stop line (inf: none)
     group: jax.Array  # [L] int32, the signal group of each lane (-1: none)
     wall: jax.Array  # [G] int32, the keep-out slot of the scene's DrivableArea at group g's stop line (-1: none)
     offset: jax.Array  # [] s, the time in the cycle at the episode's t = 0
+    green: jax.Array  # [G] s (SignalConfig)
+    amber: jax.Array  # [] s
+    all_red: jax.Array  # [] s
+    stop_decel: jax.Array  # [] m/s^2
+    active: bool = struct.field(pytree_node=False, default=True)  # static: the scene has signals
+
+    @classmethod
+    def of(cls, cfg: SignalConfig, stop_s, group, wall, offset) -> "Signals":
+        """Signals running ``cfg``'s plan from ``offset`` s into its cycle."""
+        return cls(stop_s=jnp.asarray(stop_s, jnp.float32), group=jnp.asarray(group, jnp.int32),
+                   wall=jnp.asarray(wall, jnp.int32), offset=jnp.asarray(offset, jnp.float32),
+                   green=jnp.asarray(cfg.green, jnp.float32), amber=jnp.asarray(cfg.amber, jnp.float32),
+                   all_red=jnp.asarray(cfg.all_red, jnp.float32), stop_decel=jnp.asarray(cfg.stop_decel, jnp.float32))
 
     @classmethod
     def none(cls, num_lanes: int) -> "Signals":
-        """No junction: no lane has a signal."""
-        return cls(stop_s=jnp.full(num_lanes, jnp.inf, jnp.float32), group=jnp.full(num_lanes, -1, jnp.int32),
-                   wall=jnp.full(NUM_GROUPS, -1, jnp.int32), offset=jnp.zeros((), jnp.float32))
+        """No junction: no lane has a signal (``active`` False)."""
+        plan = cls.of(SignalConfig(), jnp.full(num_lanes, jnp.inf), jnp.full(num_lanes, -1), jnp.full(NUM_GROUPS, -1),
+                      0.0)
+        return plan.replace(active=False)
 
 
-def lights(signals: Signals, time: jax.Array, cfg: SignalConfig) -> jax.Array:
+def lights(signals: Signals, time: jax.Array) -> jax.Array:
     """``[G]`` int32: GREEN, AMBER or RED of each group ``time`` s into the episode."""
-    t = jnp.mod(time + signals.offset, cfg.cycle)
-    out = []
-    start = 0.0
-    for g in range(NUM_GROUPS):
-        into = t - start
-        out.append(jnp.where((into >= 0.0) & (into < cfg.green[g]), GREEN,
-                             jnp.where((into >= cfg.green[g]) & (into < cfg.green[g] + cfg.amber), AMBER, RED)))
-        start += cfg.green[g] + cfg.amber + cfg.all_red
-    return jnp.stack(out).astype(jnp.int32)
+    phase = signals.green + signals.amber + signals.all_red  # [G] s from a group's green to the next group's
+    t = jnp.mod(time + signals.offset, jnp.sum(phase))
+    start = jnp.cumsum(phase) - phase
+    into = t - start
+    light = jnp.where((into >= 0.0) & (into < signals.green), GREEN,
+                      jnp.where((into >= signals.green) & (into < signals.green + signals.amber), AMBER, RED))
+    return light.astype(jnp.int32)
 
 
-def must_stop(light: jax.Array, gap: jax.Array, speed: jax.Array, cfg: SignalConfig) -> jax.Array:
+def must_stop(light: jax.Array, gap: jax.Array, speed: jax.Array, stop_decel: jax.Array) -> jax.Array:
     """bool (elementwise): a driver ``gap`` m before its stop line (front to line;
     negative past it) at ``speed`` stops there (module docstring)."""
-    can_stop = (gap >= -STOP_TOLERANCE) & (speed**2 <= 2.0 * cfg.stop_decel * jnp.maximum(gap, 0.0) + 1e-6)
-    return (light != GREEN) & can_stop
+    can_stop = speed**2 <= 2.0 * stop_decel * jnp.maximum(gap, 0.0) + 1e-6
+    return (gap >= -STOP_TOLERANCE) & ((light == RED) | ((light == AMBER) & can_stop))
 
 
 def _front_gap(signals: Signals, lanes: Lanes, lane: jax.Array, box: jax.Array) -> jax.Array:
@@ -101,37 +117,40 @@ def _front_gap(signals: Signals, lanes: Lanes, lane: jax.Array, box: jax.Array) 
 
 
 def stop_gaps(signals: Signals, lanes: Lanes, lane: jax.Array, boxes: jax.Array, speed: jax.Array,
-              time: jax.Array, cfg: SignalConfig) -> jax.Array:
+              time: jax.Array) -> jax.Array:
     """``[N]`` m: for drivers ``boxes [N, 7]`` at ``speed [N]`` in lanes ``lane [N]``, the
     gap to the stop line each must stop at now (``must_stop``), +inf where none."""
-    light = lights(signals, time, cfg)
+    light = lights(signals, time)
     group = signals.group[lane]
     gap = jax.vmap(lambda l, b: _front_gap(signals, lanes, l, b))(lane, boxes)
-    stop = (group >= 0) & must_stop(light[jnp.maximum(group, 0)], gap, speed, cfg)
+    stop = (group >= 0) & must_stop(light[jnp.maximum(group, 0)], gap, speed, signals.stop_decel)
     return jnp.where(stop, jnp.maximum(gap, 0.0), jnp.inf)
 
 
 def planner_area(area: DrivableArea, signals: Signals, lanes: Lanes, ego_box: jax.Array, ego_speed: jax.Array,
-                 time: jax.Array, cfg: SignalConfig) -> DrivableArea:
+                 time: jax.Array) -> DrivableArea:
     """The drivable area the ego's planner gets ``time`` s into the episode: the scene's
     ``area`` with the wall of the ego's signal group switched on while the ego must stop
     at its line (``must_stop``; the ego's lane is its nearest)."""
-    if area.capacity == 0:
+    if not signals.active:
         return area
     lane = lanes.nearest(ego_box[:2])[0]
     group = signals.group[lane]
     gap = _front_gap(signals, lanes, lane, ego_box)
-    stop = (group >= 0) & must_stop(lights(signals, time, cfg)[jnp.maximum(group, 0)], gap, ego_speed, cfg)
+    light = lights(signals, time)[jnp.maximum(group, 0)]
+    stop = (group >= 0) & must_stop(light, gap, ego_speed, signals.stop_decel)
     wall = signals.wall[jnp.maximum(group, 0)]
     return area.replace(valid=area.valid | (stop & (wall >= 0) & (jnp.arange(area.capacity) == wall)))
 
 
-def crossed_on_red(signals: Signals, lanes: Lanes, before: jax.Array, after: jax.Array, time: jax.Array,
-                   cfg: SignalConfig) -> jax.Array:
+def crossed_on_red(signals: Signals, lanes: Lanes, before: jax.Array, after: jax.Array, time: jax.Array
+                   ) -> jax.Array:
     """``[]`` bool: the box moving from ``before [7]`` to ``after [7]`` over the step that
-    ends ``time`` s into the episode passed its stop line (front, along its lane at
-    ``before``) while its light was red."""
+    ends ``time`` s into the episode entered the junction (its front passed
+    ``STOP_TOLERANCE`` beyond its stop line, along its lane at ``before``) while its
+    light was red."""
     lane = lanes.nearest(before[:2])[0]
     group = signals.group[lane]
-    crossed = (_front_gap(signals, lanes, lane, before) >= 0.0) & (_front_gap(signals, lanes, lane, after) < 0.0)
-    return (group >= 0) & crossed & (lights(signals, time, cfg)[jnp.maximum(group, 0)] == RED)
+    edge = -STOP_TOLERANCE
+    crossed = (_front_gap(signals, lanes, lane, before) >= edge) & (_front_gap(signals, lanes, lane, after) < edge)
+    return (group >= 0) & crossed & (lights(signals, time)[jnp.maximum(group, 0)] == RED)

@@ -88,7 +88,7 @@ def test_the_closed_loop_runs_on_roads_that_are_not_straight(family):
     curve = ScenarioConfig(family=family, num_vehicles=(4, 8))
     keys = jax.random.split(jax.random.key(3), 2)
     scenes = jax.vmap(lambda k: sample(k, curve))(jax.random.split(jax.random.key(6), 2))
-    cfg = cl.ClosedLoopConfig(env=dataclasses.replace(ENV, scenario=curve), planner=PU_RRT,
+    cfg = cl.ClosedLoopConfig(env=ENV, planner=PU_RRT,  # the base world, as a sweep's: the road is the scenes'
                               perception=PerceptionConfig(mode="ground_truth"))
     ep = cl.make_rollout(cfg, make_perceive(cfg.perception))(keys, scenes)
     check_episodes(ep, cfg)

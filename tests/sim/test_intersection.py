@@ -89,9 +89,9 @@ def test_the_lanes_join_their_roads_and_every_route_stays_on_the_area():
 
 
 def test_the_signal_plan_gives_the_right_of_way_to_one_group_at_a_time():
-    sig = signals.Signals.none(8).replace(offset=jnp.float32(0.0))
+    sig = signals.Signals.of(SIG, np.zeros(8), np.zeros(8), [4, 5], 0.0)
     t = np.arange(0.0, 2 * SIG.cycle, 0.05)
-    light = np.asarray(jax.vmap(lambda s: signals.lights(sig, s, SIG))(jnp.asarray(t, jnp.float32)))
+    light = np.asarray(jax.vmap(lambda s: signals.lights(sig, s))(jnp.asarray(t, jnp.float32)))
     assert not ((light[:, 0] != signals.RED) & (light[:, 1] != signals.RED)).any()
     g0, a0 = SIG.green[0], SIG.amber
     g1_start = g0 + a0 + SIG.all_red
@@ -106,12 +106,12 @@ def test_the_signal_plan_gives_the_right_of_way_to_one_group_at_a_time():
     assert all_red.mean() == pytest.approx(2 * SIG.all_red / SIG.cycle, abs=0.01)
 
 
-def test_a_driver_stops_at_amber_only_when_it_can_and_always_at_red_before_the_line():
+def test_a_driver_stops_at_amber_only_when_it_can_and_always_at_red_before_the_junction():
     gap, speed = np.meshgrid(np.linspace(-3.0, 40.0, 87), np.linspace(0.0, 15.0, 31))
     for light in (signals.GREEN, signals.AMBER, signals.RED):
-        got = np.asarray(signals.must_stop(jnp.int32(light), jnp.asarray(gap), jnp.asarray(speed), SIG))
-        want = (light != signals.GREEN) & (gap >= -signals.STOP_TOLERANCE) & (
-            speed**2 <= 2 * SIG.stop_decel * np.maximum(gap, 0.0) + 1e-6)
+        got = np.asarray(signals.must_stop(jnp.int32(light), jnp.asarray(gap), jnp.asarray(speed), SIG.stop_decel))
+        can = speed**2 <= 2 * SIG.stop_decel * np.maximum(gap, 0.0) + 1e-6
+        want = (gap >= -signals.STOP_TOLERANCE) & ((light == signals.RED) | ((light == signals.AMBER) & can))
         np.testing.assert_array_equal(got, want)
 
 
@@ -153,7 +153,7 @@ def test_junction_traffic_never_collides_and_never_passes_a_line_on_red(scenes):
     """300 steps (30 s, more than a cycle) of every scene's traffic with the ego off the
     road: no two cars overlap, every car inside the bounds is on the area, no car's front
     passes its stop line while its light is red, and cars do cross on green and turn."""
-    cfg = env.EnvConfig(scenario=CFG)
+    cfg = env.EnvConfig()  # the base world, as a sweep's loop has it: the signals come with the scenes
     lanes0 = jax.tree.map(lambda x: x[0], scenes.lanes)
 
     def run(scene):
@@ -171,7 +171,7 @@ def test_junction_traffic_never_collides_and_never_passes_a_line_on_red(scenes):
             overlap = overlap & v.valid[:, None] & v.valid[None] & ~jnp.eye(b.shape[0], dtype=bool)
             line = sc.signals.stop_s[v.lane]
             crossed = (front(v) < line) & (front(nxt) >= line) & v.valid
-            light = signals.lights(sc.signals, (step + 1) * cfg.dt, SIG)[sc.signals.group[v.lane]]
+            light = signals.lights(sc.signals, (step + 1) * cfg.dt)[sc.signals.group[v.lane]]
             bounds = sc.area.bounds
             inside = ((b[:, 0] > bounds[0] + 3) & (b[:, 0] < bounds[2] - 3) & (b[:, 1] > bounds[1] + 3)
                       & (b[:, 1] < bounds[3] - 3))
@@ -201,19 +201,19 @@ def test_the_planner_gets_the_wall_while_the_ego_must_stop_and_only_then(scenes)
         ego = scene.replace(ego_state=jnp.array([x, 5.4, 0.0, speed], jnp.float32))
         for t in np.arange(0.0, SIG.cycle, 0.5):
             sig = scene.signals
-            light = int(signals.lights(sig, jnp.float32(t), SIG)[0])
+            light = int(signals.lights(sig, jnp.float32(t))[0])
             gap = line - (x + half)
-            want = bool(signals.must_stop(jnp.int32(light), jnp.float32(gap), jnp.float32(speed), SIG))
+            want = bool(signals.must_stop(jnp.int32(light), jnp.float32(gap), jnp.float32(speed), SIG.stop_decel))
             area = signals.planner_area(scene.area, sig, scene.lanes, ego.ego_box, jnp.float32(speed),
-                                        jnp.float32(t), SIG)
+                                        jnp.float32(t))
             assert bool(area.valid[wall]) == want and not bool(area.valid[junction.walls[1]])
-            assert want == (light != signals.GREEN and gap >= -signals.STOP_TOLERANCE
-                            and speed**2 <= 2 * SIG.stop_decel * max(gap, 0.0) + 1e-6)
+            can = speed**2 <= 2 * SIG.stop_decel * max(gap, 0.0) + 1e-6
+            assert want == (gap >= -signals.STOP_TOLERANCE and (light == signals.RED or light == signals.AMBER and can))
 
 
 def test_other_families_have_no_signals():
     scene = sample(jax.random.key(0), dataclasses.replace(CFG, family="highway"))
     assert np.isinf(np.asarray(scene.signals.stop_s)).all() and (np.asarray(scene.signals.group) == -1).all()
     area = signals.planner_area(scene.area, scene.signals, scene.lanes, scene.ego_box, jnp.float32(0.0),
-                                jnp.float32(9.0), SIG)
+                                jnp.float32(9.0))
     assert area is scene.area
