@@ -18,6 +18,9 @@ from jaxav.datatypes import DrivableArea, Lanes  # noqa: E402
 from jaxav.geometry import box_corners_bev  # noqa: E402
 from jaxav.sim.lidar import Scan  # noqa: E402
 from jaxav.sim.scenario import Scenario  # noqa: E402
+from jaxav.sim.signals import Signals, lights  # noqa: E402
+
+LIGHT_COLOURS = ("tab:green", "tab:orange", "tab:red")  # signals.GREEN, AMBER, RED
 
 
 def draw_boxes(ax, boxes, color, label=None, fill=False, alpha=1.0, lw=1.2):
@@ -53,11 +56,23 @@ def draw_lanes(ax, lanes: Lanes) -> None:
                     zorder=2)
 
 
+def draw_stop_lines(ax, signals: Signals, lanes: Lanes, time: float = 0.0) -> None:
+    """Draws each signalled lane's stop line across the lane in the colour of its light
+    ``time`` s into the episode."""
+    light = np.asarray(lights(signals, time))
+    for lane in np.flatnonzero(np.asarray(lanes.valid) & (np.asarray(signals.group) >= 0)):
+        width = float(lanes.width[lane])
+        ends = [np.asarray(lanes.pose_at(lane, signals.stop_s[lane], d * width)[0]) for d in (-0.45, 0.45)]
+        ax.plot(*np.stack(ends).T, color=LIGHT_COLOURS[light[int(signals.group[lane])]], lw=2.5, zorder=3)
+
+
 def plot_scenario(ax, scenario: Scenario) -> None:
-    """Drivable area, lane centre lines, traffic, clutter, ego and goal of one
-    (unbatched) scenario, in the world frame."""
+    """Drivable area, lane centre lines, stop lines (their lights at the start), traffic,
+    clutter, ego and goal of one (unbatched) scenario, in the world frame."""
     draw_area(ax, scenario.area)
     draw_lanes(ax, scenario.lanes)
+    if scenario.signals.active:
+        draw_stop_lines(ax, scenario.signals, scenario.lanes)
     v = scenario.vehicles
     valid = np.asarray(v.valid)
     stopped = np.asarray(v.stopped)

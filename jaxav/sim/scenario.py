@@ -34,6 +34,7 @@ import math
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 
 from jaxav.config import check_fields
@@ -64,6 +65,19 @@ class IntersectionConfig:
     ego_turn_prob: float = 0.5  # probability that the ego's goal is on the cross road (a left turn)
     goal_beyond: tuple[float, float] = (8.0, 25.0)  # m past the junction along the goal lane
     signals: SignalConfig = SignalConfig()
+
+    def __post_init__(self):
+        check_fields(self, [
+            (self.cross_lanes >= 1, "cross_lanes", "must be at least 1"),
+            (self.cross_length > 0.0 and self.turn_radius > 0.0, "turn_radius",
+             "turn_radius and cross_length must be positive"),
+            (self.chamfer >= 0.0, "chamfer", "must not be negative"),
+            (self.setback > 0.0, "setback", "must be positive"),
+            (0.0 <= self.turn_prob <= 1.0 and 0.0 <= self.ego_turn_prob <= 1.0, "turn_prob",
+             "turn_prob and ego_turn_prob must lie in [0, 1]"),
+            (self.turn_speed > 0.0, "turn_speed", "must be positive"),
+            (0.0 < self.goal_beyond[0] <= self.goal_beyond[1], "goal_beyond", "must be an increasing positive pair"),
+        ])  # fmt: skip
 
 
 @dataclasses.dataclass(frozen=True)
@@ -127,9 +141,11 @@ class ScenarioConfig:
              + self.intersection.goal_beyond[1] < self.road_ahead, "intersection", "goal_beyond must end on the road"),
             (self.intersection.chamfer + self.intersection.goal_beyond[1] < self.intersection.cross_length,
              "intersection", "goal_beyond must end on the cross road (cross_length)"),
-            (self.intersection.cross_lanes >= 1, "intersection", "cross_lanes must be at least 1"),
         ]
         check_fields(self, checks)
+        if self.family == "intersection":
+            check_fields(self, [(_routes_fit(self), "intersection",
+                                 "the turning routes leave the drivable area (a larger chamfer or turn_radius)")])
 
     @property
     def road_width(self) -> float:
@@ -281,6 +297,27 @@ def road_of(cfg: ScenarioConfig) -> Road:
     )
 
 
+def _routes_fit(cfg: ScenarioConfig) -> bool:
+    """Every lane of the junction carries a car of the ego's size on its centre line,
+    along it, inside the drivable area (at 64 poses per lane, between its ends)."""
+    junction = junction_of(cfg)
+    points, arc = np.asarray(junction.lanes.points), np.asarray(junction.lanes.arc)
+    poses = []
+    for p, a in zip(points, arc):
+        s = np.linspace(a[0] + 3.0 + cfg.ego_size[0], a[-1] - 3.0 - cfg.ego_size[0], 64)
+        i = np.clip(np.searchsorted(a, s, side="right") - 1, 0, len(a) - 2)
+        seg = p[i + 1] - p[i]
+        t = (s - a[i]) / np.maximum(a[i + 1] - a[i], 1e-9)
+        poses.append(np.concatenate([p[i] + t[:, None] * seg, np.arctan2(seg[:, 1], seg[:, 0])[:, None]], -1))
+    half = 0.5 * np.asarray(cfg.ego_size[:2], np.float32)
+    return bool(_all_inside(junction.area, jnp.asarray(np.concatenate(poses), jnp.float32), jnp.asarray(half)))
+
+
+@jax.jit
+def _all_inside(area: DrivableArea, poses: jax.Array, half: jax.Array) -> jax.Array:
+    return jnp.all(jax.vmap(lambda p: area.contains(p, half))(poses))
+
+
 def junction_of(cfg: ScenarioConfig) -> roads.Junction:
     """The "intersection" family's junction (static: built on the host)."""
     j = cfg.intersection
@@ -343,7 +380,8 @@ def sample(key: jax.Array, cfg: ScenarioConfig) -> Scenario:
         k_junction = jax.random.fold_in(k_lane, 2)
         ego_lane, goal_lane, goal_s = _junction_goal(k_junction, cfg, ego_lane, goal_lane, ego_s)
         offset = jax.random.uniform(jax.random.fold_in(k_lane, 3), (), maxval=cfg.intersection.signals.cycle)
-        signals = Signals.of(cfg.intersection.signals, junction.stop_s, junction.group, junction.walls, offset)
+        signals = Signals.of(cfg.intersection.signals, junction.stop_s, junction.group, junction.walls, offset,
+                             cfg.intersection.setback)
         ego_s = jnp.concatenate([ego_s, jnp.zeros(lanes.valid.shape[0] - cfg.num_lanes)])
     ego_speed = jax.random.uniform(k_speed, (), minval=cfg.ego_speed_range[0], maxval=cfg.ego_speed_range[1])
     ego_state = jnp.stack([0.0, centre_y[ego_lane], 0.0, ego_speed])

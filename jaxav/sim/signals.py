@@ -7,8 +7,8 @@ amber clear the junction before the crossing group's green. Each lane of the sce
 ``Lanes`` belongs to a group (or none, ``-1``) and has its stop line at arc length
 ``Signals.stop_s``.
 
-A driver stops at the line (``must_stop``) while its front is at most
-``STOP_TOLERANCE`` m past it (the stop lines lie that far before the junction) and its
+A driver stops at the line (``must_stop``) while its front is at most ``Signals.setback``
+m past it (the stop lines lie that far before the junction: it is not in it yet) and its
 light is red, or amber and it can brake to rest before the line at
 ``SignalConfig.stop_decel``; at amber a driver that cannot has committed and drives on
 (the "dilemma zone" rule; the amber is long enough for it to pass the line). Traffic stops for the line as for a stopped leader
@@ -37,7 +37,6 @@ from jaxav.datatypes import DrivableArea, Lanes
 
 GREEN, AMBER, RED = 0, 1, 2
 NUM_GROUPS = 2
-STOP_TOLERANCE = 1.0  # m a front may be past its line and still stop: the stop lines' setback from the junction
 
 
 @dataclasses.dataclass(frozen=True)
@@ -74,21 +73,23 @@ class Signals:
     amber: jax.Array  # [] s
     all_red: jax.Array  # [] s
     stop_decel: jax.Array  # [] m/s^2
+    setback: jax.Array  # [] m from the stop lines to the junction
     active: bool = struct.field(pytree_node=False, default=True)  # static: the scene has signals
 
     @classmethod
-    def of(cls, cfg: SignalConfig, stop_s, group, wall, offset) -> "Signals":
+    def of(cls, cfg: SignalConfig, stop_s, group, wall, offset, setback) -> "Signals":
         """Signals running ``cfg``'s plan from ``offset`` s into its cycle."""
         return cls(stop_s=jnp.asarray(stop_s, jnp.float32), group=jnp.asarray(group, jnp.int32),
                    wall=jnp.asarray(wall, jnp.int32), offset=jnp.asarray(offset, jnp.float32),
                    green=jnp.asarray(cfg.green, jnp.float32), amber=jnp.asarray(cfg.amber, jnp.float32),
-                   all_red=jnp.asarray(cfg.all_red, jnp.float32), stop_decel=jnp.asarray(cfg.stop_decel, jnp.float32))
+                   all_red=jnp.asarray(cfg.all_red, jnp.float32), stop_decel=jnp.asarray(cfg.stop_decel, jnp.float32),
+                   setback=jnp.asarray(setback, jnp.float32))
 
     @classmethod
     def none(cls, num_lanes: int) -> "Signals":
         """No junction: no lane has a signal (``active`` False)."""
         plan = cls.of(SignalConfig(), jnp.full(num_lanes, jnp.inf), jnp.full(num_lanes, -1), jnp.full(NUM_GROUPS, -1),
-                      0.0)
+                      0.0, 0.0)
         return plan.replace(active=False)
 
 
@@ -103,11 +104,11 @@ def lights(signals: Signals, time: jax.Array) -> jax.Array:
     return light.astype(jnp.int32)
 
 
-def must_stop(light: jax.Array, gap: jax.Array, speed: jax.Array, stop_decel: jax.Array) -> jax.Array:
+def must_stop(light: jax.Array, gap: jax.Array, speed: jax.Array, signals: Signals) -> jax.Array:
     """bool (elementwise): a driver ``gap`` m before its stop line (front to line;
     negative past it) at ``speed`` stops there (module docstring)."""
-    can_stop = speed**2 <= 2.0 * stop_decel * jnp.maximum(gap, 0.0) + 1e-6
-    return (gap >= -STOP_TOLERANCE) & ((light == RED) | ((light == AMBER) & can_stop))
+    can_stop = speed**2 <= 2.0 * signals.stop_decel * jnp.maximum(gap, 0.0) + 1e-6
+    return (gap >= -signals.setback) & ((light == RED) | ((light == AMBER) & can_stop))
 
 
 def _front_gap(signals: Signals, lanes: Lanes, lane: jax.Array, box: jax.Array) -> jax.Array:
@@ -123,7 +124,7 @@ def stop_gaps(signals: Signals, lanes: Lanes, lane: jax.Array, boxes: jax.Array,
     light = lights(signals, time)
     group = signals.group[lane]
     gap = jax.vmap(lambda l, b: _front_gap(signals, lanes, l, b))(lane, boxes)
-    stop = (group >= 0) & must_stop(light[jnp.maximum(group, 0)], gap, speed, signals.stop_decel)
+    stop = (group >= 0) & must_stop(light[jnp.maximum(group, 0)], gap, speed, signals)
     return jnp.where(stop, jnp.maximum(gap, 0.0), jnp.inf)
 
 
@@ -138,7 +139,7 @@ def planner_area(area: DrivableArea, signals: Signals, lanes: Lanes, ego_box: ja
     group = signals.group[lane]
     gap = _front_gap(signals, lanes, lane, ego_box)
     light = lights(signals, time)[jnp.maximum(group, 0)]
-    stop = (group >= 0) & must_stop(light, gap, ego_speed, signals.stop_decel)
+    stop = (group >= 0) & must_stop(light, gap, ego_speed, signals)
     wall = signals.wall[jnp.maximum(group, 0)]
     return area.replace(valid=area.valid | (stop & (wall >= 0) & (jnp.arange(area.capacity) == wall)))
 
@@ -146,11 +147,10 @@ def planner_area(area: DrivableArea, signals: Signals, lanes: Lanes, ego_box: ja
 def crossed_on_red(signals: Signals, lanes: Lanes, before: jax.Array, after: jax.Array, time: jax.Array
                    ) -> jax.Array:
     """``[]`` bool: the box moving from ``before [7]`` to ``after [7]`` over the step that
-    ends ``time`` s into the episode entered the junction (its front passed
-    ``STOP_TOLERANCE`` beyond its stop line, along its lane at ``before``) while its
-    light was red."""
+    ends ``time`` s into the episode entered the junction (its front passed ``setback``
+    beyond its stop line, along its lane at ``before``) while its light was red."""
     lane = lanes.nearest(before[:2])[0]
     group = signals.group[lane]
-    edge = -STOP_TOLERANCE
+    edge = -signals.setback
     crossed = (_front_gap(signals, lanes, lane, before) >= edge) & (_front_gap(signals, lanes, lane, after) < edge)
     return (group >= 0) & crossed & (lights(signals, time)[jnp.maximum(group, 0)] == RED)

@@ -12,9 +12,10 @@ from shapely.geometry import Point, Polygon, box
 from shapely.ops import unary_union
 
 from jaxav import geometry
+from jaxav.config import ConfigError
 from jaxav.geometry import box_corners_bev
 from jaxav.sim import env, signals
-from jaxav.sim.scenario import ScenarioConfig, junction_of, sample
+from jaxav.sim.scenario import IntersectionConfig, ScenarioConfig, junction_of, sample
 
 CFG = ScenarioConfig(family="intersection")
 J = CFG.intersection
@@ -89,7 +90,7 @@ def test_the_lanes_join_their_roads_and_every_route_stays_on_the_area():
 
 
 def test_the_signal_plan_gives_the_right_of_way_to_one_group_at_a_time():
-    sig = signals.Signals.of(SIG, np.zeros(8), np.zeros(8), [4, 5], 0.0)
+    sig = signals.Signals.of(SIG, np.zeros(8), np.zeros(8), [4, 5], 0.0, J.setback)
     t = np.arange(0.0, 2 * SIG.cycle, 0.05)
     light = np.asarray(jax.vmap(lambda s: signals.lights(sig, s))(jnp.asarray(t, jnp.float32)))
     assert not ((light[:, 0] != signals.RED) & (light[:, 1] != signals.RED)).any()
@@ -107,11 +108,12 @@ def test_the_signal_plan_gives_the_right_of_way_to_one_group_at_a_time():
 
 
 def test_a_driver_stops_at_amber_only_when_it_can_and_always_at_red_before_the_junction():
+    sig = signals.Signals.of(SIG, np.zeros(8), np.zeros(8), [4, 5], 0.0, J.setback)
     gap, speed = np.meshgrid(np.linspace(-3.0, 40.0, 87), np.linspace(0.0, 15.0, 31))
     for light in (signals.GREEN, signals.AMBER, signals.RED):
-        got = np.asarray(signals.must_stop(jnp.int32(light), jnp.asarray(gap), jnp.asarray(speed), SIG.stop_decel))
+        got = np.asarray(signals.must_stop(jnp.int32(light), jnp.asarray(gap), jnp.asarray(speed), sig))
         can = speed**2 <= 2 * SIG.stop_decel * np.maximum(gap, 0.0) + 1e-6
-        want = (gap >= -signals.STOP_TOLERANCE) & ((light == signals.RED) | ((light == signals.AMBER) & can))
+        want = (gap >= -J.setback) & ((light == signals.RED) | ((light == signals.AMBER) & can))
         np.testing.assert_array_equal(got, want)
 
 
@@ -203,12 +205,12 @@ def test_the_planner_gets_the_wall_while_the_ego_must_stop_and_only_then(scenes)
             sig = scene.signals
             light = int(signals.lights(sig, jnp.float32(t))[0])
             gap = line - (x + half)
-            want = bool(signals.must_stop(jnp.int32(light), jnp.float32(gap), jnp.float32(speed), SIG.stop_decel))
+            want = bool(signals.must_stop(jnp.int32(light), jnp.float32(gap), jnp.float32(speed), sig))
             area = signals.planner_area(scene.area, sig, scene.lanes, ego.ego_box, jnp.float32(speed),
                                         jnp.float32(t))
             assert bool(area.valid[wall]) == want and not bool(area.valid[junction.walls[1]])
             can = speed**2 <= 2 * SIG.stop_decel * max(gap, 0.0) + 1e-6
-            assert want == (gap >= -signals.STOP_TOLERANCE and (light == signals.RED or light == signals.AMBER and can))
+            assert want == (gap >= -J.setback and (light == signals.RED or light == signals.AMBER and can))
 
 
 def test_other_families_have_no_signals():
@@ -217,3 +219,10 @@ def test_other_families_have_no_signals():
     area = signals.planner_area(scene.area, scene.signals, scene.lanes, scene.ego_box, jnp.float32(0.0),
                                 jnp.float32(9.0))
     assert area is scene.area
+
+
+def test_a_junction_whose_turns_leave_the_road_is_refused_by_name():
+    with pytest.raises(ConfigError, match="intersection.*turning routes leave the drivable area"):
+        ScenarioConfig(family="intersection", intersection=IntersectionConfig(chamfer=0.0))
+    with pytest.raises(ConfigError, match="turn_prob"):
+        IntersectionConfig(turn_prob=1.5)
