@@ -59,16 +59,17 @@ def replay(cfg: rollout.ClosedLoopConfig, perceive: rollout.Perceive, key: jax.A
     vehicles = jnp.concatenate([scenario.vehicles.boxes[None], boxes])
     replan = jax.jit(make_replanner(cfg.planner))
     previous, tree, paths, trees, iterations = Path.empty(cfg.planner.max_path_len), None, [], [], []
+    held = jnp.asarray(False)  # the ego held at a stop line, as the episode's cycles carry it
     for c, k_plan in enumerate(rollout.plan_keys(key, cfg)):
         status = int(episode.status[c])
         if status == rollout.SKIPPED:  # the episode was over
             break
         planned = 0
+        belief = jax.tree.map(lambda x: x[c], episode.beliefs)
+        now = scenario.replace(ego_state=ego[c * steps])
+        problem, held = rollout.cycle_problem(now, belief, bound, cfg, c * steps * cfg.env.dt, held)
         if status != rollout.KEPT:  # the first cycle always plans
-            belief = jax.tree.map(lambda x: x[c], episode.beliefs)
-            now = scenario.replace(ego_state=ego[c * steps])
-            result = replan(k_plan, rollout.cycle_problem(now, belief, bound, cfg, c * steps * cfg.env.dt),
-                            previous)
+            result = replan(k_plan, problem, previous)
             previous, tree, planned = result.path, result.tree, int(result.stats.iterations)
         paths.append(previous)
         trees.append(tree)

@@ -312,15 +312,17 @@ def plan_keys(key: jax.Array, cfg: ClosedLoopConfig) -> jax.Array:
 
 
 def cycle_problem(scenario: Scenario, belief: ObstacleBelief, risk_bound: jax.Array, cfg: ClosedLoopConfig,
-                  time: jax.Array) -> Problem:
+                  time: jax.Array, held: jax.Array) -> tuple[Problem, jax.Array]:
     """The planning problem of a cycle ``time`` s into the episode: the scene now with the
     cycle's beliefs, the chance bound ``risk_bound``, the goal region of radius
     ``cfg.aim_radius`` and, at a junction, the stop line of the ego's signal as a wall
-    while it must stop there (``signals.planner_area``)."""
+    while it must stop there or is ``held`` there from the last cycle; and whether it is
+    held now (``signals.planner_area``)."""
     problem = problem_with_beliefs(scenario, cfg.planner, belief)
-    area = signals.planner_area(scenario.area, scenario.signals, scenario.lanes, scenario.ego_box,
-                                scenario.ego_state[3], time)
-    return problem.replace(risk_bound=risk_bound, goal_radius=jnp.asarray(cfg.aim_radius, jnp.float32), area=area)
+    area, held = signals.planner_area(scenario.area, scenario.signals, scenario.lanes, scenario.ego_box,
+                                      scenario.ego_state[3], time, held)
+    problem = problem.replace(risk_bound=risk_bound, goal_radius=jnp.asarray(cfg.aim_radius, jnp.float32), area=area)
+    return problem, held
 
 
 def stop_lane_of(problem: Problem, path: Path, cfg: ClosedLoopConfig) -> jax.Array:
@@ -380,10 +382,10 @@ def make_episode(cfg: ClosedLoopConfig, perceive: Perceive) -> Callable[[jax.Arr
         k_perceive, k_plan = perceive_and_plan_keys(key)
 
         def active(carry):
-            state, plan, since, planned, remembered, stop_lane, stop_at_end, errors = carry
+            state, plan, since, planned, remembered, stop_lane, stop_at_end, errors, held = carry
             belief = remember(perceive(k_perceive, state.scenario), remembered, steps * cfg.env.dt,
                               state.scenario.ego_state[:3], cfg.perception)
-            problem = cycle_problem(state.scenario, belief, risk_bound, cfg, state.step * cfg.env.dt)
+            problem, held = cycle_problem(state.scenario, belief, risk_bound, cfg, state.step * cfg.env.dt, held)
             due = since >= cfg.replan_every
             if steps == cfg.replan_every:  # a plan every cycle
                 plan_now = due
@@ -406,7 +408,7 @@ def make_episode(cfg: ClosedLoopConfig, perceive: Perceive) -> Callable[[jax.Arr
 
             (plan, since, planned, stop_lane, stop_at_end), info = jax.lax.cond(plan_now, fresh, drive_on)
             state, rows, errors = execute(state, plan, since, stop_at_end, belief, stop_lane, errors, plan_now)
-            return (state, plan, since + steps, planned, belief, stop_lane, stop_at_end, errors), rows, info, belief
+            return (state, plan, since + steps, planned, belief, stop_lane, stop_at_end, errors, held), rows, info, belief
 
         def skipped(carry):
             state = carry[0]
@@ -428,7 +430,7 @@ def make_episode(cfg: ClosedLoopConfig, perceive: Perceive) -> Callable[[jax.Arr
         start = env.init(scenario, k_noise, cfg.env)
         first = (start, Path.empty(cfg.planner.max_path_len), jnp.asarray(cfg.replan_every, jnp.int32),
                  no_belief(scenario), no_belief(scenario), jnp.asarray(0, jnp.int32), jnp.asarray(False),
-                 jnp.zeros(2))
+                 jnp.zeros(2), jnp.asarray(False))
         (final, *_), (rows, info, beliefs) = jax.lax.scan(lambda carry, k: cycle(carry, k, risk_bound), first, keys)
         ego, executed, risk, gap = (x.reshape((-1,) + x.shape[2:]) for x in rows)
         last = jnp.maximum(final.step - 1, 0) // steps  # the cycle of the last step taken

@@ -11,12 +11,15 @@ A driver stops at the line (``must_stop``) while its front is at most ``Signals.
 m past it (the stop lines lie that far before the junction: it is not in it yet) and its
 light is red, or amber and it can brake to rest before the line at
 ``SignalConfig.stop_decel``; at amber a driver that cannot has committed and drives on
-(the "dilemma zone" rule; the amber is long enough for it to pass the line). Traffic stops for the line as for a stopped leader
-there (``stop_gaps``, the IDM's virtual leader); the ego's planner is told by the
-drivable area: the keep-out polygon ``Signals.wall[g]`` across group ``g``'s approach,
-masked in the scene's area, is switched on in the area the planner gets
-(``planner_area``) while the ego must stop. Entering the junction on red is recorded
-(``crossed_on_red``), whoever drove.
+(the "dilemma zone" rule; the amber is long enough for it to pass the line). Traffic
+stops for the line as for a stopped leader there (``stop_gaps``, the IDM's virtual
+leader); the ego's planner is told by the drivable area: the keep-out polygon
+``Signals.wall[g]`` across group ``g``'s approach, masked in the scene's area, is
+switched on in the area the planner gets (``planner_area``) while the ego must stop,
+and stays on until green once it was (a driver that has decided to stop does not
+change its mind halfway through the amber because its braking came out a little short
+of the rule's). Entering the junction on red is recorded (``crossed_on_red``), whoever
+drove.
 
 The plan's timing travels with the scene (``Signals``' arrays, from ``SignalConfig``
 when it is sampled), so the world needs no configuration to run it; ``Signals.active``
@@ -129,19 +132,22 @@ def stop_gaps(signals: Signals, lanes: Lanes, lane: jax.Array, boxes: jax.Array,
 
 
 def planner_area(area: DrivableArea, signals: Signals, lanes: Lanes, ego_box: jax.Array, ego_speed: jax.Array,
-                 time: jax.Array) -> DrivableArea:
-    """The drivable area the ego's planner gets ``time`` s into the episode: the scene's
+                 time: jax.Array, held: jax.Array) -> tuple[DrivableArea, jax.Array]:
+    """The drivable area the ego's planner gets ``time`` s into the episode and whether
+    the ego is held at its line (``[]`` bool, the next call's ``held``): the scene's
     ``area`` with the wall of the ego's signal group switched on while the ego must stop
-    at its line (``must_stop``; the ego's lane is its nearest)."""
+    at its line (``must_stop``; the ego's lane is its nearest) or, ``held`` since an
+    earlier call, its light is still not green and it is not in the junction."""
     if not signals.active:
-        return area
+        return area, jnp.asarray(False)
     lane = lanes.nearest(ego_box[:2])[0]
     group = signals.group[lane]
     gap = _front_gap(signals, lanes, lane, ego_box)
     light = lights(signals, time)[jnp.maximum(group, 0)]
-    stop = (group >= 0) & must_stop(light, gap, ego_speed, signals)
+    still = held & (light != GREEN) & (gap >= -signals.setback)
+    stop = (group >= 0) & (must_stop(light, gap, ego_speed, signals) | still)
     wall = signals.wall[jnp.maximum(group, 0)]
-    return area.replace(valid=area.valid | (stop & (wall >= 0) & (jnp.arange(area.capacity) == wall)))
+    return area.replace(valid=area.valid | (stop & (wall >= 0) & (jnp.arange(area.capacity) == wall))), stop
 
 
 def crossed_on_red(signals: Signals, lanes: Lanes, before: jax.Array, after: jax.Array, time: jax.Array

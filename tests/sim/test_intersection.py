@@ -192,7 +192,7 @@ def test_junction_traffic_never_collides_and_never_passes_a_line_on_red(scenes):
     assert np.isin(final_lane[np.asarray(scenes.vehicles.valid)], [r for r, _ in junction_of(CFG).turns]).sum() > 5
 
 
-def test_the_planner_gets_the_wall_while_the_ego_must_stop_and_only_then(scenes):
+def test_the_planner_gets_the_wall_while_the_ego_must_stop_or_is_held_and_only_then(scenes):
     scene = jax.tree.map(lambda x: x[0], scenes)
     junction = junction_of(CFG)
     wall = junction.walls[0]
@@ -206,19 +206,23 @@ def test_the_planner_gets_the_wall_while_the_ego_must_stop_and_only_then(scenes)
             light = int(signals.lights(sig, jnp.float32(t))[0])
             gap = line - (x + half)
             want = bool(signals.must_stop(jnp.int32(light), jnp.float32(gap), jnp.float32(speed), sig))
-            area = signals.planner_area(scene.area, sig, scene.lanes, ego.ego_box, jnp.float32(speed),
-                                        jnp.float32(t))
-            assert bool(area.valid[wall]) == want and not bool(area.valid[junction.walls[1]])
+            area, held = signals.planner_area(scene.area, sig, scene.lanes, ego.ego_box, jnp.float32(speed),
+                                              jnp.float32(t), jnp.asarray(False))
+            assert bool(area.valid[wall]) == want == bool(held) and not bool(area.valid[junction.walls[1]])
             can = speed**2 <= 2 * SIG.stop_decel * max(gap, 0.0) + 1e-6
             assert want == (gap >= -J.setback and (light == signals.RED or light == signals.AMBER and can))
+            # Held from the last cycle, the ego stays held until green while it is not in the junction.
+            area, held = signals.planner_area(scene.area, sig, scene.lanes, ego.ego_box, jnp.float32(speed),
+                                              jnp.float32(t), jnp.asarray(True))
+            assert bool(area.valid[wall]) == bool(held) == (want or (light != signals.GREEN and gap >= -J.setback))
 
 
 def test_other_families_have_no_signals():
     scene = sample(jax.random.key(0), dataclasses.replace(CFG, family="highway"))
     assert np.isinf(np.asarray(scene.signals.stop_s)).all() and (np.asarray(scene.signals.group) == -1).all()
-    area = signals.planner_area(scene.area, scene.signals, scene.lanes, scene.ego_box, jnp.float32(0.0),
-                                jnp.float32(9.0))
-    assert area is scene.area
+    area, held = signals.planner_area(scene.area, scene.signals, scene.lanes, scene.ego_box, jnp.float32(0.0),
+                                      jnp.float32(9.0), jnp.asarray(True))
+    assert area is scene.area and not bool(held)
 
 
 def test_a_junction_whose_turns_leave_the_road_is_refused_by_name():
