@@ -11,8 +11,8 @@ with a vehicle (``geometry.bev_boxes_overlap``), the clearance to the nearest ve
 (``geometry.bev_box_distance``), leaving the drivable area (``DrivableArea.contains``),
 entering a junction on red (``signals.crossed_on_red``), and arrival within
 ``goal_radius`` of the goal. At a junction the traffic stops for its signals
-(``move_traffic``). An episode is done at the first
-collision, at arrival, or after ``max_steps``; stepping a done state returns it unchanged, so a batch of episodes runs
+(``move_traffic``). An episode is done at the first collision, at arrival, or after
+``max_steps``; stepping a done state returns it unchanged, so a batch of episodes runs
 in lock-step. Who computes the control (the planner in the loop,
 ``jaxav.closed_loop.rollout``, or a learner through ``jaxav.closed_loop.brax_env``) is not
 this module's business. Both functions are written for one episode; vmap them.
@@ -65,7 +65,7 @@ class EnvState:
     step: jax.Array  # [] int32 steps taken
     collided: jax.Array  # [] bool, the ego box overlapped a vehicle (ends the episode)
     off_road: jax.Array  # [] bool, the ego box left the road at some step
-    ran_red: jax.Array  # [] bool, the ego passed its stop line on red at some step (signals.crossed_on_red)
+    ran_red: jax.Array  # [] bool, the ego entered a junction on red at some step (signals.crossed_on_red)
     reached: jax.Array  # [] bool, the ego arrived at the goal (ends the episode)
     done: jax.Array  # [] bool: collided, reached, or max_steps taken
     clearance: jax.Array  # [] m, BEV distance from the ego box to the nearest vehicle now

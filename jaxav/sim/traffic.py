@@ -195,8 +195,10 @@ def equilibrium_speeds(vehicles: Vehicles, ego_box: jax.Array, ego_desired: jax.
     boxes, _, valid, lane = _with_ego(vehicles, ego_box, ego_desired, lanes)
     desired = jnp.concatenate([vehicles.desired_speed, ego_desired[None]])
     gap, leader = lane_leaders(lane, boxes, valid, lanes, cfg)
-    line = jnp.zeros(gap.shape, bool) if stop_gap is None else stop_gap < gap
-    gap = jnp.where(line, stop_gap, gap) if stop_gap is not None else gap
+    if stop_gap is None:
+        stop_gap = jnp.full(gap.shape, jnp.inf)
+    line = stop_gap < gap
+    gap = jnp.where(line, stop_gap, gap)
 
     def round_(_, speed):
         lead = jnp.where(line, 0.0, jnp.where(jnp.isfinite(gap), speed[leader], jnp.inf))
