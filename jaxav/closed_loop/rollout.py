@@ -408,7 +408,8 @@ def make_episode(cfg: ClosedLoopConfig, perceive: Perceive) -> Callable[[jax.Arr
 
             (plan, since, planned, stop_lane, stop_at_end), info = jax.lax.cond(plan_now, fresh, drive_on)
             state, rows, errors = execute(state, plan, since, stop_at_end, belief, stop_lane, errors, plan_now)
-            return (state, plan, since + steps, planned, belief, stop_lane, stop_at_end, errors, held), rows, info, belief
+            carry = (state, plan, since + steps, planned, belief, stop_lane, stop_at_end, errors, held)
+            return carry, rows, info, belief
 
         def skipped(carry):
             state = carry[0]
