@@ -4,7 +4,7 @@ left or right (``ScenarioConfig.family="curve"``, ``jaxav.sim.roads``), named c1
 three planners with the perception surrogate, as the sweep's Table I (``sweep.py``) for
 the highway, on 256 episodes per set. The planners hold their stops to the road at the
 checked poses (``PlannerConfig.stop_area_poses="checked"``, as on the straight road):
-at every integration pose a plan takes 2.6x as long on these 26-polygon areas, and the
+at every integration pose a plan takes 3.0x as long on these 26-polygon areas, and the
 loop's off-road rate measures what the coarser check lets through."""
 
 import dataclasses

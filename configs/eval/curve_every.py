@@ -1,5 +1,5 @@
 """PU-RRT on the dense curve sets c3 and c4 (``curve.py``) with its stops held to the road
-at every integration pose (``PlannerConfig.stop_area_poses="every"``, 2.6x a plan's
+at every integration pose (``PlannerConfig.stop_area_poses="every"``, 3.0x a plan's
 cost there) instead of at the checked poses: the first 128 episodes of each, the same
 episodes as the first half of ``curve.py``'s, to compare their off-road and arrival
 counts (``python -m eval --config configs/eval/curve_every.py``, README)."""

@@ -88,7 +88,7 @@ class PlannerConfig:
     stop_distance_points: int = 4  # ... and every 1/stop_distance_points of its distance (the rest pose once)
     stop_area_poses: str = "every"  # where a stop is held to an area with keep-out polygons: "every" integration
     # pose (a junction's corners), or the "checked" poses only, as on the straight road (a curved road's smooth
-    # edges: 2.6x faster plans there, and the loop's off-road rate says what it misses; configs/eval/curve.py)
+    # edges: 3.0x faster plans there, and the loop's off-road rate says what it misses; configs/eval/curve.py)
     stop_gain: float = 1.0  # rad steer per rad heading error towards the nearest lane centre
     stop_preview: float = 0.7  # s of look-ahead of that heading (at least 5 m)
     follower_decel: float = 4.0  # m/s^2 a vehicle behind in the ego's lane is assumed to brake with for a stop
