@@ -65,10 +65,13 @@ def survey(key: jax.Array, cfg: ScenarioConfig, env_cfg: env.EnvConfig, n: int) 
     predicted = np.asarray(v.boxes[:, :, :2] + v.speed[:, :, None] * jnp.stack(
         [jnp.cos(v.boxes[:, :, 6]), jnp.sin(v.boxes[:, :, 6])], -1) * 1.0)
     off = np.linalg.norm(predicted - np.asarray(centre), axis=-1) > PREDICTION_ERROR
-    road_km = (cfg.road_behind + cfg.road_ahead) / 1000.0
+    lane_km = (cfg.road_behind + cfg.road_ahead) * cfg.num_lanes / 1000.0
+    if cfg.family == "intersection":  # the cross road's lanes too (the turning routes share their approaches)
+        j = cfg.intersection
+        lane_km += (2.0 * j.cross_length + cfg.road_width) * j.cross_lanes / 1000.0
     return {
         "vehicles": float(valid.sum(1).mean()),
-        "density_per_km_lane": float(valid.sum(1).mean() / road_km / cfg.num_lanes),
+        "density_per_km_lane": float(valid.sum(1).mean() / lane_km),
         "speed_t0": float(np.asarray(v.speed)[moving].mean()),
         "speed_episode": float(np.asarray(speed).mean(1)[moving].mean()),
         "ego_speed_t0": float(np.asarray(sc.ego_state[:, 3]).mean()),
