@@ -349,7 +349,8 @@ def make_episode(cfg: ClosedLoopConfig, perceive: Perceive) -> Callable[[jax.Arr
     Each cycle of ``cfg.cycle_steps`` steps perceives once; it plans when the last plan
     has been driven for ``cfg.replan_every`` steps (Alg. 2), and earlier when this
     frame surprises it (``events.surprised``: a belief has left the region predicted
-    for it and the rest of the plan fails its re-check); otherwise it drives on along
+    for it and the rest of the plan fails its re-check) or the ego's light has just
+    put a stop line in its way (``signals.planner_area``); otherwise it drives on along
     the last plan (status ``KEPT``)."""
     replan = make_replanner(cfg.planner)
     steps = cfg.cycle_steps
@@ -385,13 +386,14 @@ def make_episode(cfg: ClosedLoopConfig, perceive: Perceive) -> Callable[[jax.Arr
             state, plan, since, planned, remembered, stop_lane, stop_at_end, errors, held = carry
             belief = remember(perceive(k_perceive, state.scenario), remembered, steps * cfg.env.dt,
                               state.scenario.ego_state[:3], cfg.perception)
-            problem, held = cycle_problem(state.scenario, belief, risk_bound, cfg, state.step * cfg.env.dt, held)
+            problem, now_held = cycle_problem(state.scenario, belief, risk_bound, cfg, state.step * cfg.env.dt, held)
             due = since >= cfg.replan_every
             if steps == cfg.replan_every:  # a plan every cycle
                 plan_now = due
-            else:
-                plan_now = jax.lax.cond(due, lambda: jnp.asarray(True), lambda: events.surprised(
+            else:  # a stop line the last plan did not have (its light turned) replans at once, as a surprise does
+                plan_now = jax.lax.cond(due | (now_held & ~held), lambda: jnp.asarray(True), lambda: events.surprised(
                     plan, planned, problem, since * cfg.env.dt, cfg.planner, cfg.surprise_gate))
+            held = now_held
 
             def fresh():
                 result = replan(k_plan, problem, plan)

@@ -11,7 +11,7 @@ import pytest
 
 from jaxav.closed_loop import events
 from jaxav.closed_loop import rollout as cl
-from jaxav.closed_loop.perceive import PerceptionConfig
+from jaxav.closed_loop.perceive import PerceptionConfig, make_perceive
 from jaxav.datatypes import belief_from_boxes
 from jaxav.planning import PlannerConfig, make_planner
 from jaxav.planning.types import PlanResult
@@ -130,3 +130,22 @@ def test_the_loop_replans_at_the_frame_a_stopped_car_appears_on_its_path_not_at_
     # 10 Hz frames: the first plan is driven on until the frame that holds the car, which replans at once.
     assert fast.status[0] >= 0 and np.all(fast.status[1:seen] == cl.KEPT)
     assert fast.status[seen] >= 0 and fast.triggered[seen] and not fast.triggered[:seen].any()
+
+
+@pytest.mark.slow
+def test_a_light_turning_amber_between_plans_replans_at_that_frame():
+    """10 Hz frames, a plan every 0.5 s: the main road's green ends 0.35 s in, with the ego
+    able to stop before its line, and the loop replans at the first frame after (the
+    stop line is new to the plan), not at the cycle's end; nobody enters on red."""
+    cfg = ScenarioConfig(family="intersection", num_vehicles=(0, 0))
+    scenario = sample(jax.random.key(1), cfg)
+    sig = cfg.intersection.signals
+    scenario = scenario.replace(signals=scenario.signals.replace(offset=jnp.float32(sig.green[0] - 0.35)))
+    planner = dataclasses.replace(CV, max_iterations=60, max_nodes=600, max_path_len=96)
+    base = cl.ClosedLoopConfig(env=env.EnvConfig(max_steps=10), planner=planner, judge=planner,
+                               perception=PerceptionConfig(mode="ground_truth"), check_every=1)
+    episode = jax.jit(cl.make_episode(base, make_perceive(base.perception)))
+    ep = jax.tree.map(np.asarray, episode(jax.random.key(2), scenario, cl.risk_bound_of(0.99)))
+    assert ep.status[0] >= 0 and np.all(ep.status[1:4] == cl.KEPT)
+    assert ep.status[4] >= 0 and ep.triggered[4] and not ep.triggered[:4].any()
+    assert not ep.ran_red and not ep.collided
