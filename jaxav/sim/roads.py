@@ -37,7 +37,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxav.datatypes import DrivableArea, Lanes
+from jaxav.datatypes import DrivableArea, LaneError, Lanes
 
 
 def vertex_u(road_behind: float, road_ahead: float, segment: float) -> np.ndarray:
@@ -151,7 +151,8 @@ def _crossing_s(line: list[tuple[float, float]], axis: int, value: float) -> flo
         a, b = p[i, axis], p[i + 1, axis]
         if (a - value) * (b - value) <= 0.0 and a != b:
             return float(s[i] + (value - a) / (b - a) * (s[i + 1] - s[i]))
-    raise ValueError(f"lane does not reach {'xy'[axis]} = {value}")
+    raise LaneError(f"intersection lane {np.asarray(line).tolist()} does not reach {'xy'[axis]} = {value} "
+                    "(a stop line or the junction's edge): setback, cross_length or road_behind too short")
 
 
 def intersection(num_lanes: int, lane_width: float, road_behind: float, road_ahead: float, centre_x: float,

@@ -34,7 +34,6 @@ import math
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 from flax import struct
 
 from jaxav.config import check_fields
@@ -301,20 +300,19 @@ def _routes_fit(cfg: ScenarioConfig) -> bool:
     """Every lane of the junction carries a car of the ego's size on its centre line,
     along it, inside the drivable area (at 64 poses per lane, between its ends)."""
     junction = junction_of(cfg)
-    points, arc = np.asarray(junction.lanes.points), np.asarray(junction.lanes.arc)
-    poses = []
-    for p, a in zip(points, arc):
-        s = np.linspace(a[0] + 3.0 + cfg.ego_size[0], a[-1] - 3.0 - cfg.ego_size[0], 64)
-        i = np.clip(np.searchsorted(a, s, side="right") - 1, 0, len(a) - 2)
-        seg = p[i + 1] - p[i]
-        t = (s - a[i]) / np.maximum(a[i + 1] - a[i], 1e-9)
-        poses.append(np.concatenate([p[i] + t[:, None] * seg, np.arctan2(seg[:, 1], seg[:, 0])[:, None]], -1))
-    half = 0.5 * np.asarray(cfg.ego_size[:2], np.float32)
-    return bool(_all_inside(junction.area, jnp.asarray(np.concatenate(poses), jnp.float32), jnp.asarray(half)))
+    margin = 3.0 + cfg.ego_size[0]  # m kept from each end of a lane
+    return bool(_cars_inside(junction.lanes, junction.area, jnp.float32(margin),
+                             0.5 * jnp.asarray(cfg.ego_size[:2], jnp.float32)))
 
 
 @jax.jit
-def _all_inside(area: DrivableArea, poses: jax.Array, half: jax.Array) -> jax.Array:
+def _cars_inside(lanes: Lanes, area: DrivableArea, margin: jax.Array, half: jax.Array) -> jax.Array:
+    """``[]`` bool: footprints of half-extents ``half`` along every lane (64 poses each,
+    ``margin`` from its ends) all lie in ``area``."""
+    lane = jnp.repeat(jnp.arange(lanes.valid.shape[0]), 64)
+    s = margin + jnp.tile(jnp.linspace(0.0, 1.0, 64), lanes.valid.shape[0]) * (lanes.length[lane] - 2.0 * margin)
+    xy, heading = jax.vmap(lambda l, t: lanes.pose_at(l, t, jnp.zeros(())))(lane, s)
+    poses = jnp.concatenate([xy, heading[:, None]], -1)
     return jnp.all(jax.vmap(lambda p: area.contains(p, half))(poses))
 
 
