@@ -1,8 +1,10 @@
 """PU-RRT planning: single-plan latency, batch throughput and padding waste, against a NumPy per-node baseline.
 
 Scenes: the 4-lane road of ``configs/sim/default.py`` (``--family``: the highway's, or
-the curve or merge family's, ``ScenarioConfig.family``) with five vehicles and the goal
-35-40 m ahead in an adjacent lane (a lane change); obstacle beliefs are the true boxes
+the curve, merge or intersection family's, ``ScenarioConfig.family``) with five vehicles
+and the goal 35-40 m ahead in an adjacent lane (a lane change; at a junction the
+family's own goals, straight on or a left turn past it, with every light taken as
+green: the problems carry no stop-line wall); obstacle beliefs are the true boxes
 with a position standard deviation of 0.2 m + 1 % of the distance and 0.1 m extent
 terms. The planner is ``--config`` (PU-RRT by default) with its 5000-node budget.
 The baseline is ``jaxav.planning.baseline.BaselinePlanner``: the same algorithm as a

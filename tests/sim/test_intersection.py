@@ -188,8 +188,8 @@ def test_junction_traffic_never_collides_and_never_passes_a_line_on_red(scenes):
     assert not np.asarray(red).any()
     assert not np.asarray(off).any()
     assert np.asarray(crossings).sum() > 50
-    final_lane = np.asarray(scenes.vehicles.lane)
-    assert np.isin(final_lane[np.asarray(scenes.vehicles.valid)], [r for r, _ in junction_of(CFG).turns]).sum() > 5
+    lane = np.asarray(scenes.vehicles.lane)  # the scenes' lanes: cars on turning routes
+    assert np.isin(lane[np.asarray(scenes.vehicles.valid)], [r for r, _ in junction_of(CFG).turns]).sum() > 5
 
 
 def test_the_planner_gets_the_wall_while_the_ego_must_stop_or_is_held_and_only_then(scenes):
