@@ -163,8 +163,10 @@ def _clip_by_edge(
     kept_so_far = jnp.cumsum(keep, 0)  # [16, ...]
     source = jnp.sum(kept_so_far[None] <= slot[:, None], 1)  # [8, ...] candidate of each output slot
     source = jnp.minimum(source, 2 * _MAX_VERTICES - 1)
-    new_x = jnp.take_along_axis(cand_x, source, 0)
-    new_y = jnp.take_along_axis(cand_y, source, 0)
+    new_x, new_y = jnp.zeros_like(px), jnp.zeros_like(py)
+    for j in range(2 * _MAX_VERTICES):  # one select per candidate: as a gather, 10x slower on CPU batches
+        new_x = jnp.where(source == j, cand_x[j], new_x)
+        new_y = jnp.where(source == j, cand_y[j], new_y)
     return new_x, new_y, jnp.minimum(kept_so_far[-1], _MAX_VERTICES)
 
 

@@ -8,6 +8,7 @@ vmap the kernels over it. Distances are Euclidean, in metres.
 
 from __future__ import annotations
 
+import math
 from typing import Sequence
 
 import jax
@@ -67,17 +68,25 @@ def farthest_point_sample(
     does) and repeatedly takes the valid point farthest (squared distance) from all
     points taken so far; ties go to the lowest index. Returns ``(indices [S] int32,
     sample_valid [S])``: when there are fewer valid points than samples, the surplus
-    samples repeat already-taken points and are marked invalid."""
+    samples repeat already-taken points and are marked invalid.
+
+    The farthest point is found as the maximum, then the lowest index holding it: two
+    plain reductions, which XLA vectorises on the CPU, where ``argmax`` (a reduction of
+    value-index pairs) is not (9-16x slower at 4096 and 16384 points)."""
+    n = points.shape[0]
     valid = _all_valid(points, valid)
     start = jnp.argmax(valid).astype(jnp.int32)
     min_dist = jnp.where(valid, jnp.inf, -1.0)  # [N] squared distance to the taken set
-    coords = points.T  # [3, N]
+    x, y, z = points[:, 0], points[:, 1], points[:, 2]
+    index = jnp.arange(n, dtype=jnp.int32)
 
     def body(i, state):
         min_dist, indices = state
-        d = jnp.sum((coords - points[indices[i - 1]][:, None]) ** 2, 0)
+        last = points[indices[i - 1]]
+        d = (x - last[0]) ** 2 + (y - last[1]) ** 2 + (z - last[2]) ** 2
         min_dist = jnp.where(valid, jnp.minimum(min_dist, d), -1.0)
-        return min_dist, indices.at[i].set(jnp.argmax(min_dist).astype(jnp.int32))
+        farthest = jnp.min(jnp.where(min_dist == jnp.max(min_dist), index, n))
+        return min_dist, indices.at[i].set(farthest)
 
     indices = jnp.zeros(num_samples, jnp.int32).at[0].set(start)
     _, indices = jax.lax.fori_loop(1, num_samples, body, (min_dist, indices))
@@ -118,20 +127,68 @@ def three_nn(
     points: jax.Array, known: jax.Array, known_valid: jax.Array | None = None
 ) -> tuple[jax.Array, jax.Array, jax.Array]:
     """The three nearest valid points of ``known [M, 3]`` to each of ``points [N, 3]``.
-    Returns ``(distance [N, 3], indices [N, 3] int32, found [N, 3])``, nearest first;
-    ``found`` is false for slots beyond the number of valid known points."""
+    Returns ``(distance [N, 3], indices [N, 3] int32, found [N, 3])``, nearest first,
+    ties to the lower index; ``found`` is false (index 0, distance 0) for slots beyond
+    the number of valid known points.
+
+    Two levels, exact: the known points in ``G`` consecutive groups, the nearest distance
+    to each group ``[N, G]`` (one reduction over the ``[N, M]`` distances, which XLA
+    fuses without storing them), the three groups nearest by it, then the three nearest
+    among those groups' points only. A point of the three nearest lies in one of the
+    three nearest groups (ordered by nearest distance, then index): otherwise three other
+    groups each held a nearer point. Three rounds of argmin over all ``[N, M]``
+    distances, which this replaced, are 7-8x slower at 4096 x 1024."""
+    m = known.shape[0]
     known_valid = _all_valid(known, known_valid)
-    d2 = jnp.where(known_valid[None, :], squared_distances(points, known), jnp.inf)  # [N, M]
-    columns = jnp.arange(known.shape[0])
+    size = _nn_group_size(m)
+    if size == m:  # too few points for three groups: one group is all of them
+        return _nearest_three(squared_distances(points, known), known_valid, jnp.arange(m))
+    pad = -m % size
+    known = jnp.pad(known, ((0, pad), (0, 0)))
+    known_valid = jnp.pad(known_valid, (0, pad))
+    # An invalid point is as far as a float goes (a group of them is still a distinct
+    # choice); a group already taken is farther (inf).
+    far = jnp.finfo(known.dtype).max
+    d2 = jnp.where(known_valid[None, :], squared_distances(points, known), far)
+    to_group = jnp.min(d2.reshape(points.shape[0], -1, size), -1)  # [N, G]
+    groups = jnp.arange(to_group.shape[1])
+    taken = []
+    for _ in range(3):
+        g = jnp.argmin(to_group, -1)
+        taken.append(g)
+        to_group = jnp.where(groups[None, :] == g[:, None], jnp.inf, to_group)
+    taken = jnp.sort(jnp.stack(taken, -1), -1)  # [N, 3] in index order: ties keep the lower index
+    candidates = (taken[:, :, None] * size + jnp.arange(size)).reshape(points.shape[0], -1)  # [N, 3 size]
+    near = known[candidates]  # [N, 3 size, 3]
+    d2 = sum((points[:, None, i] - near[..., i]) ** 2 for i in range(3))
+    return _nearest_three(d2, known_valid[candidates], candidates)
+
+
+def _nn_group_size(m: int) -> int:
+    """Points per group of ``three_nn``: the power of two nearest ``sqrt(m) / 2`` (16 of
+    1024, 32 of 4096: the fastest measured), ``m`` itself when that leaves fewer than
+    four groups."""
+    size = 2 ** max(2, round(math.log2(max(math.sqrt(m) / 2, 1.0))))
+    return size if m >= 4 * size else m
+
+
+def _nearest_three(
+    d2: jax.Array, valid: jax.Array, columns: jax.Array
+) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """Three rounds of argmin over squared distances ``d2 [N, K]`` of candidates
+    ``columns [K]`` or ``[N, K]`` (ascending; ``valid`` alike): ``three_nn``'s outputs."""
+    d2 = jnp.where(valid, d2, jnp.inf)
+    position = jnp.arange(d2.shape[1])
+    columns = jnp.broadcast_to(columns, d2.shape)
     dist, indices = [], []
     for _ in range(3):  # three rounds of argmin: cheaper than top_k on CPU
-        j = jnp.argmin(d2, -1)
-        dist.append(jnp.take_along_axis(d2, j[:, None], 1)[:, 0])
-        indices.append(j)
-        d2 = jnp.where(columns[None, :] == j[:, None], jnp.inf, d2)
+        j = jnp.argmin(d2, -1)[:, None]
+        dist.append(jnp.take_along_axis(d2, j, 1)[:, 0])
+        indices.append(jnp.take_along_axis(columns, j, 1)[:, 0])
+        d2 = jnp.where(position[None, :] == j, jnp.inf, d2)
     dist, indices = jnp.stack(dist, -1), jnp.stack(indices, -1).astype(jnp.int32)
     found = jnp.isfinite(dist)
-    return jnp.sqrt(jnp.where(found, dist, 0.0)), indices, found
+    return jnp.sqrt(jnp.where(found, dist, 0.0)), jnp.where(found, indices, 0), found
 
 
 def interpolate(

@@ -30,6 +30,12 @@ def test_farthest_point_sample_against_numpy():
     assert len(set(np.asarray(idx).tolist())) == 32
 
 
+def test_farthest_point_sample_breaks_ties_to_the_lower_index():
+    grid = np.stack(np.meshgrid(*[np.arange(4.0)] * 3, indexing="ij"), -1).reshape(-1, 3).astype(np.float32)
+    idx, _ = P.farthest_point_sample(jnp.asarray(grid), 20)  # integer distances: ties at every step
+    assert list(np.asarray(idx)) == _fps_oracle(grid, 20, np.ones(len(grid), bool))
+
+
 def test_farthest_point_sample_respects_the_valid_mask():
     pts = _cloud(1, 50)
     valid = np.zeros(50, bool)
@@ -97,6 +103,40 @@ def test_three_nn_interpolation_against_numpy():
     np.testing.assert_array_equal(np.asarray(idx), kv[nn])
     np.testing.assert_allclose(dist, dn, rtol=1e-4, atol=1e-5)
     assert np.all(found)
+
+
+def _three_nn_oracle(points: np.ndarray, known: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Indices and found flags of the three nearest valid known points by brute force,
+    ties to the lower index (a stable sort of float32 squared distances computed as the
+    kernel does, one coordinate at a time)."""
+    d2 = sum((points[:, None, i] - known[None, :, i]) ** 2 for i in range(3))
+    d2 = np.where(valid[None, :], d2, np.inf)
+    order = np.argsort(d2, 1, kind="stable")[:, :3]
+    found = np.isfinite(np.take_along_axis(d2, order, 1))
+    return np.where(found, order, 0), found
+
+
+def test_three_nn_in_groups_against_brute_force_with_ties_and_empty_groups():
+    rng = np.random.default_rng(9)
+    pts = rng.uniform(-5, 5, (300, 3)).astype(np.float32)
+    known = rng.uniform(-5, 5, (1024, 3)).astype(np.float32)  # groups of 16 (64 groups)
+    known[[700, 40, 3]] = known[500]  # exact ties across groups: the lower index comes first
+    pts[:5] = known[500] + np.float32(0.01)
+    cases = {
+        "all valid": np.ones(1024, bool),
+        "a few invalid": rng.uniform(size=1024) < 0.9,
+        "valid points in two groups only": np.isin(np.arange(1024), [3, 5, 40, 41]),
+        "two valid points": np.isin(np.arange(1024), [17, 900]),
+        "none valid": np.zeros(1024, bool),
+    }
+    for name, valid in cases.items():
+        dist, idx, found = P.three_nn(jnp.asarray(pts), jnp.asarray(known), jnp.asarray(valid))
+        want_idx, want_found = _three_nn_oracle(pts, known, valid)
+        np.testing.assert_array_equal(np.asarray(found), want_found, err_msg=name)
+        np.testing.assert_array_equal(np.asarray(idx), want_idx, err_msg=name)
+        want_dist = np.linalg.norm(pts[:, None].astype(np.float64) - known[want_idx], axis=-1)
+        np.testing.assert_allclose(dist, np.where(want_found, want_dist, 0.0), rtol=1e-4, atol=1e-5, err_msg=name)
+    assert list(np.asarray(P.three_nn(jnp.asarray(pts[:1]), jnp.asarray(known))[1][0])) == [3, 40, 500]
 
 
 def test_interpolate_with_fewer_than_three_known_points():
