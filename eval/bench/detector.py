@@ -6,11 +6,13 @@ call (stage 1, RoI pooling and encoding, T stage-2 head passes, the uncertainty
 reductions and the final NMS). ``t6_over_t1`` is the cost of the extra passes, which
 re-run only the stage-2 head.
 
-``nth_true`` times the kernel under every ball query and RoI pool (the first valid
-points of each row of a mask, in index order) on the ball query of the first set
-abstraction (its centres, its larger radius, the synthetic frame) against the kernel it
-replaced (``running_count_nth_true``, a running count over the whole row as two
-triangular matmuls, then a binary search per rank); both give the same indices.
+``kernels`` times stage 1's kernels on the synthetic frame at the first set abstraction's
+sizes against the implementations they replaced, timed in alternation, each pair with
+the same outputs: ``nth_true`` under every ball query and RoI pool (the first valid
+points of each row of a mask, in index order) against ``running_count_nth_true`` (a
+running count over the whole row as two triangular matmuls, then a binary search per
+rank); ``farthest_point_sample`` against ``argmax_farthest_point_sample``; ``three_nn``
+(the feature propagation onto every point) against ``argmin_rounds_three_nn``.
 """
 
 from __future__ import annotations
@@ -68,27 +70,77 @@ def running_count_nth_true(mask: jax.Array, ranks: jax.Array) -> tuple[jax.Array
     return index.astype(jnp.int32), running[:, -1]
 
 
-def bench_nth_true(cfg: DetectorConfig, points: jax.Array, repeats: int) -> dict[str, Any]:
-    """``pointnet2.nth_true`` against ``running_count_nth_true`` on the first set
-    abstraction's ball query (module docstring), timed in alternation."""
-    xyz = points[0, :, :3]
-    centres = xyz[jax.jit(pointnet2.farthest_point_sample, static_argnums=1)(xyz, cfg.backbone.num_points[0])[0]]
-    radius, k = cfg.backbone.radii[0][-1], cfg.backbone.num_neighbors[0][-1]
-    mask = pointnet2.squared_distances(centres, xyz) < radius**2
-    ranks = jnp.broadcast_to(jnp.arange(k), (mask.shape[0], k))
-    kernels = {"packed_words": jax.jit(pointnet2.nth_true), "running_count": jax.jit(running_count_nth_true)}
-    results = {name: jax.block_until_ready(f(mask, ranks)) for name, f in kernels.items()}
-    same = all(bool(jnp.array_equal(a, b)) for a, b in zip(*results.values()))
+def argmax_farthest_point_sample(points: jax.Array, num_samples: int) -> jax.Array:
+    """The baseline of ``pointnet2.farthest_point_sample`` on a full cloud (its
+    implementation before): the distance update on ``[3, N]`` coordinates and ``argmax``."""
+    coords = points.T
+
+    def body(i, state):
+        min_dist, indices = state
+        min_dist = jnp.minimum(min_dist, jnp.sum((coords - points[indices[i - 1]][:, None]) ** 2, 0))
+        return min_dist, indices.at[i].set(jnp.argmax(min_dist).astype(jnp.int32))
+
+    init = (jnp.full(points.shape[0], jnp.inf), jnp.zeros(num_samples, jnp.int32))
+    return jax.lax.fori_loop(1, num_samples, body, init)[1]
+
+
+def argmin_rounds_three_nn(points: jax.Array, known: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """The baseline of ``pointnet2.three_nn`` with every known point valid (its
+    implementation before): three rounds of argmin over all ``[N, M]`` distances."""
+    d2 = pointnet2.squared_distances(points, known)
+    columns = jnp.arange(known.shape[0])
+    dist, indices = [], []
+    for _ in range(3):
+        j = jnp.argmin(d2, -1)
+        dist.append(jnp.take_along_axis(d2, j[:, None], 1)[:, 0])
+        indices.append(j)
+        d2 = jnp.where(columns[None, :] == j[:, None], jnp.inf, d2)
+    return jnp.sqrt(jnp.stack(dist, -1)), jnp.stack(indices, -1).astype(jnp.int32)
+
+
+def _time_pair(kernels: dict[str, Any], args: tuple, repeats: int) -> dict[str, Any]:
+    """Median ms of two jitted kernels (the first the shipped one, the second its
+    baseline) on the same ``args``, timed in alternation, and whether their outputs
+    are equal."""
+    results = {name: jax.block_until_ready(f(*args)) for name, f in kernels.items()}
+    same = all(bool(jnp.array_equal(a, b)) for a, b in zip(*map(jax.tree.leaves, results.values())))
     times: dict[str, list[float]] = {name: [] for name in kernels}
     for _ in range(repeats):
         for name, f in kernels.items():
             start = time.perf_counter()
-            jax.block_until_ready(f(mask, ranks))
+            jax.block_until_ready(f(*args))
             times[name].append(1e3 * (time.perf_counter() - start))
-    out: dict[str, Any] = {"mask": list(mask.shape), "neighbors": k, "same_indices": same}
+    out: dict[str, Any] = {"same_output": same}
     out.update({f"{name}_median_ms": statistics.median(t) for name, t in times.items()})
-    out["speedup"] = out["running_count_median_ms"] / out["packed_words_median_ms"]
+    fast, baseline = kernels
+    out["speedup"] = out[f"{baseline}_median_ms"] / out[f"{fast}_median_ms"]
     return out
+
+
+def bench_kernels(cfg: DetectorConfig, points: jax.Array, repeats: int) -> dict[str, Any]:
+    """The stage-1 kernels against the implementations they replaced (module docstring),
+    on the synthetic frame at the first set abstraction's sizes."""
+    xyz = points[0, :, :3]
+    samples = cfg.backbone.num_points[0]
+    fps = jax.jit(lambda p: pointnet2.farthest_point_sample(p, samples)[0])
+    centres = xyz[fps(xyz)]
+    radius, k = cfg.backbone.radii[0][-1], cfg.backbone.num_neighbors[0][-1]
+    mask = pointnet2.squared_distances(centres, xyz) < radius**2
+    ranks = jnp.broadcast_to(jnp.arange(k), (mask.shape[0], k))
+    nth = _time_pair({"packed_words": jax.jit(pointnet2.nth_true), "running_count": jax.jit(running_count_nth_true)},
+                     (mask, ranks), repeats)
+    sampling = _time_pair(
+        {"max_then_index": fps, "argmax": jax.jit(lambda p: argmax_farthest_point_sample(p, samples))}, (xyz,), repeats
+    )
+    nearest = _time_pair(
+        {"two_level": jax.jit(lambda p, q: pointnet2.three_nn(p, q)[:2]), "argmin_rounds": jax.jit(argmin_rounds_three_nn)},
+        (xyz, centres), repeats,
+    )
+    return {
+        "nth_true": {"mask": list(mask.shape), "neighbors": k, **nth},
+        "farthest_point_sample": {"points": xyz.shape[0], "samples": samples, **sampling},
+        "three_nn": {"points": xyz.shape[0], "known": samples, **nearest},
+    }
 
 
 def bench_config(name: str, samples: list[int], repeats: int, seed: int) -> dict[str, Any]:
@@ -118,7 +170,7 @@ def bench_config(name: str, samples: list[int], repeats: int, seed: int) -> dict
         lo, hi = out[f"T={min(samples)}"], out[f"T={max(samples)}"]
         out[f"t{max(samples)}_over_t{min(samples)}"] = hi["median_ms"] / lo["median_ms"]
         out[f"t{max(samples)}_over_t{min(samples)}_min"] = hi["min_ms"] / lo["min_ms"]
-    out["nth_true"] = bench_nth_true(cfg, points, repeats)
+    out["kernels"] = bench_kernels(cfg, points, repeats)
     return out
 
 
