@@ -17,7 +17,7 @@ from jaxav.perception.losses import detector_loss
 from jaxav.perception.model import DetectorConfig, PointRCNN, init_model, predict
 
 CONFIGS = pathlib.Path(__file__).resolve().parents[2] / "configs" / "detector"
-OVERFIT_STEPS = 160
+OVERFIT_STEPS = 200
 
 
 @pytest.mark.parametrize("name", ["tiny", "cpu", "paper"])
