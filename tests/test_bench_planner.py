@@ -1,13 +1,17 @@
-"""The planner benchmark's lock-step accounting: the share of evaluated tree iterations
-that belong to a member still planning, against a hand count."""
+"""The planner benchmark's lock-step accounting: the shares of useful work from the
+``PlanStats`` counters of a batch, against a hand count."""
 
-import numpy as np
+import jax.numpy as jnp
 import pytest
 
-from eval.bench.planner import useful_iteration_fraction
+from eval.bench.planner import useful_fractions
+from jaxav.planning import PlanStats
 
 
-@pytest.mark.parametrize("group, expected", [(1, 1.0), (2, 8 / (2 * 3 + 2 * 2)), (4, 8 / (4 * 3))])
-def test_a_lock_step_group_runs_as_long_as_its_longest_member(group, expected):
-    iterations = np.array([3, 1, 2, 2])  # groups of 2: (3, 1) runs 3 + 3, (2, 2) runs 2 + 2
-    assert useful_iteration_fraction(iterations, group) == pytest.approx(expected)
+def test_useful_fractions_sum_the_counters_over_the_batch():
+    # Two members in lock-step: 3 and 1 own iterations, 3 loop iterations each.
+    stats = PlanStats(iterations=jnp.array([3, 1]), goal_nodes=jnp.array([0, 0]), loop_iterations=jnp.array([3, 3]),
+                      lane_steps=jnp.array([60, 60]), live_steps=jnp.array([40, 5]),
+                      stop_checks=jnp.array([16, 16]), stop_checks_used=jnp.array([10, 2]))
+    got = useful_fractions(stats)
+    assert got == pytest.approx({"tree_iterations": 4 / 6, "lane_steps": 45 / 120, "stop_checks": 12 / 32})

@@ -132,10 +132,9 @@ def bench_kernels(cfg: DetectorConfig, points: jax.Array, repeats: int) -> dict[
     sampling = _time_pair(
         {"max_then_index": fps, "argmax": jax.jit(lambda p: argmax_farthest_point_sample(p, samples))}, (xyz,), repeats
     )
-    nearest = _time_pair(
-        {"two_level": jax.jit(lambda p, q: pointnet2.three_nn(p, q)[:2]), "argmin_rounds": jax.jit(argmin_rounds_three_nn)},
-        (xyz, centres), repeats,
-    )
+    two_level = jax.jit(lambda p, q: pointnet2.three_nn(p, q)[:2])
+    nearest = _time_pair({"two_level": two_level, "argmin_rounds": jax.jit(argmin_rounds_three_nn)}, (xyz, centres),
+                         repeats)
     return {
         "nth_true": {"mask": list(mask.shape), "neighbors": k, **nth},
         "farthest_point_sample": {"points": xyz.shape[0], "samples": samples, **sampling},

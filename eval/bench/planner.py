@@ -101,18 +101,23 @@ def _single(cfg, keys, problems, n: int, repeats: int) -> dict:
     }
 
 
-def useful_iteration_fraction(iterations: np.ndarray, group: int) -> float:
-    """Share of the tree iterations (Alg. 1 samples) a batch evaluates that belong to a
-    member still planning, with ``group`` problems in lock-step (``vmap``): a group runs as
-    many iterations as its longest member (1 for the sequential map, ``group = 1``)."""
-    per_group = np.asarray(iterations).reshape(-1, group)
-    return float(per_group.sum() / max(int((per_group.max(1) * group).sum()), 1))
+def useful_fractions(stats) -> dict:
+    """The shares of the work a batch evaluated that decided something (``PlanStats``
+    counters summed over the batch): tree iterations of members still planning, lane-steps
+    of running lanes, stop checks of selected nodes. A lock-step group evaluates its
+    longest member's loop iterations for every member (1.0 for iterations in the map)."""
+    total = {name: int(np.sum(getattr(stats, name))) for name in
+             ("iterations", "loop_iterations", "live_steps", "lane_steps", "stop_checks_used", "stop_checks")}
+    return {"tree_iterations": total["iterations"] / max(total["loop_iterations"], 1),
+            "lane_steps": total["live_steps"] / max(total["lane_steps"], 1),
+            "stop_checks": total["stop_checks_used"] / max(total["stop_checks"], 1)}
 
 
 def _throughput(cfg, keys, problems, repeats: int) -> tuple[dict, PlanResult]:
-    """Plans per second of ``make_batch_planner`` strategies on the batch, and its results."""
+    """Plans per second of ``make_batch_planner`` strategies on the batch, with the shares
+    of their work that was useful, and the sequential map's results."""
     b = keys.shape[0]
-    out = {}
+    out, mapped = {}, None
     strategies = {"map (one problem at a time)": 1, "groups of 4 in lock-step": 4, f"vmap (all {b} in lock-step)": b}
     for name, group in strategies.items():
         if b % group:
@@ -123,7 +128,8 @@ def _throughput(cfg, keys, problems, repeats: int) -> tuple[dict, PlanResult]:
         compile_s = time.perf_counter() - t0
         seconds = _fastest(lambda: jax.block_until_ready(fn(keys, problems)), repeats)
         out[name] = {"compile_and_first_run_s": compile_s, "seconds": seconds, "plans_per_s": b / seconds,
-                     "useful_iteration_fraction": useful_iteration_fraction(results.stats.iterations, group)}
+                     "useful_fraction": useful_fractions(results.stats)}
+        mapped = results if group == 1 else mapped
     # Both cores: the map strategy on two halves from two host threads (XLA runs one
     # sequential computation per call; the calls run concurrently).
     fn = jax.jit(make_batch_planner(cfg))
@@ -136,7 +142,7 @@ def _throughput(cfg, keys, problems, repeats: int) -> tuple[dict, PlanResult]:
 
         seconds = _fastest(both, repeats)
     out["map on 2 host threads"] = {"seconds": seconds, "plans_per_s": b / seconds}
-    return out, results
+    return out, mapped
 
 
 def _baseline(cfg, keys, problems, n: int, repeats: int) -> dict | None:

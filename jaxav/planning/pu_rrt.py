@@ -9,6 +9,7 @@ give the same tree and path.
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Callable
 
 import jax
@@ -126,32 +127,34 @@ def grow_tree(
     zero = jnp.asarray(0, jnp.int32)
 
     def growing(carry):
-        tree, it, goal_nodes, _, _ = carry
+        tree, it, goal_nodes, _ = carry
         return ((it < cfg.max_iterations) & (tree.num_nodes < cfg.max_nodes) & (goal_nodes < cfg.max_goal_nodes)
                 & input_ok & start_ok & ~start_at_goal)
 
     def iteration(carry):
-        tree, it, goal_nodes, lane_steps, live_steps = carry
+        tree, it, goal_nodes, work = carry
         running = growing(carry)
         # Steer the M candidates towards the sample, then on towards the goal; keep the
         # feasible prefixes, and the goal connections that reach the goal.
         sample = samples[jnp.minimum(it, cfg.max_iterations - 1)]
         slots, active = select_candidates(tree, sample, goal_nodes, cfg)
-        branch, connect, evaluated, live = extend(problem, obstacle_cov, keep, tree_lib.start_nodes(tree, slots),
-                                                  sample, active & running, cfg, batch_axis, prediction)
+        branch, connect, counts = extend(problem, obstacle_cov, keep, tree_lib.start_nodes(tree, slots), sample,
+                                         active & running, cfg, batch_axis, prediction)
         end = tree_lib.end_slots(tree, branch)  # where each connection hangs from
         attached = (branch.length > 0) & (end < cfg.max_nodes)
         connect = connect.replace(length=jnp.where(attached, connect.length, 0))
         both = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), branch, connect)
         tree, _ = tree_lib.insert(tree, jnp.concatenate([slots, jnp.where(attached, end, 0)]), both)
         goal_nodes = jnp.sum(tree.at_goal & tree.valid).astype(jnp.int32)
-        return tree, it + running, goal_nodes, lane_steps + evaluated, live_steps + live
+        done = {"loop_iterations": 1, **{f.name: getattr(counts, f.name) for f in dataclasses.fields(counts)}}
+        work = {name: work[name] + done[name] for name in work}
+        return tree, it + running, goal_nodes, work
 
-    init = (tree, zero, start_at_goal.astype(jnp.int32), zero, zero)
-    tree, it, goal_nodes, lane_steps, live_steps = jax.lax.while_loop(
+    work = {name: zero for name in ("loop_iterations", "lane_steps", "live_steps", "stop_checks", "stop_checks_used")}
+    init = (tree, zero, start_at_goal.astype(jnp.int32), work)
+    tree, it, goal_nodes, work = jax.lax.while_loop(
         lambda carry: any_in_batch(growing(carry), batch_axis), iteration, init)
-    stats = PlanStats(iterations=it, goal_nodes=goal_nodes, lane_steps=lane_steps, live_steps=live_steps)
-    return tree, start_ok, start_at_goal, stats
+    return tree, start_ok, start_at_goal, PlanStats(iterations=it, goal_nodes=goal_nodes, **work)
 
 
 def select_path(tree: tree_lib.Tree, problem: Problem, cfg: PlannerConfig) -> tuple[jax.Array, jax.Array, jax.Array]:

@@ -115,6 +115,16 @@ class Lanes:
     end_at_goal: jax.Array  # [M, 2] bool, the last kept step of the phase is inside the goal region
 
 
+@struct.dataclass
+class ExtendCounts:
+    """The work of one ``extend`` (each ``[]`` int32), as ``PlanStats`` sums it."""
+
+    lane_steps: jax.Array  # lanes x loop iterations
+    live_steps: jax.Array  # steps of running lanes
+    stop_checks: jax.Array  # stop manoeuvres evaluated
+    stop_checks_used: jax.Array  # those of selected nodes
+
+
 def node_checks(
     state: jax.Array, cov: jax.Array, time: jax.Array, spent: jax.Array, problem: Problem, obstacle_cov: jax.Array,
     keep: jax.Array, cfg: PlannerConfig, prediction: Prediction | None = None, stop: bool = True,
@@ -181,13 +191,17 @@ def any_in_batch(flag: jax.Array, batch_axis: str | None) -> jax.Array:
     return jax.lax.psum(flag.astype(jnp.int32), batch_axis) > 0
 
 
-def on_selected(fn, selected: jax.Array, args: tuple, width: int, batch_axis: str | None = None) -> jax.Array:
+def on_selected(
+    fn, selected: jax.Array, args: tuple, width: int, batch_axis: str | None = None,
+) -> tuple[jax.Array, jax.Array]:
     """``fn`` (one entry's args to a ``[]`` bool) on the entries of ``args`` (arrays ``[M,
     ...]``) where ``selected [M]``, ``width`` entries at a time in ``ceil(count / width)``
     rounds of a while loop; False elsewhere. On a CPU a vmapped function costs about the
     same per entry whether or not its result is used, so an expensive check (the stop
     check: 2-4 us a node) is paid only where it decides something. ``batch_axis``: see
-    ``any_in_batch`` (a round with nothing selected writes nothing)."""
+    ``any_in_batch`` (a round with nothing selected writes nothing; a lock-step batch
+    runs as many rounds as its member with the most). Returns the results ``[M]`` and the
+    entries evaluated ``[]`` (rounds run x ``width``)."""
     m = selected.shape[0]
     rank = jnp.cumsum(selected) - 1  # [M] position among the selected entries
     rounds = (jnp.sum(selected) + width - 1) // width
@@ -200,9 +214,9 @@ def on_selected(fn, selected: jax.Array, args: tuple, width: int, batch_axis: st
         result = jax.vmap(fn)(*[a[entry] for a in args])
         return r + 1, out.at[jnp.where(used, entry, m)].set(result, mode="drop")
 
-    _, out = jax.lax.while_loop(lambda c: any_in_batch(c[0] < rounds, batch_axis), one_round,
-                                (jnp.asarray(0, rounds.dtype), jnp.zeros(m, bool)))
-    return out
+    ran, out = jax.lax.while_loop(lambda c: any_in_batch(c[0] < rounds, batch_axis), one_round,
+                                  (jnp.asarray(0, rounds.dtype), jnp.zeros(m, bool)))
+    return out, (ran * width).astype(jnp.int32)
 
 
 def _facing(state: jax.Array, target: jax.Array, cfg: PlannerConfig) -> jax.Array:
@@ -212,7 +226,7 @@ def _facing(state: jax.Array, target: jax.Array, cfg: PlannerConfig) -> jax.Arra
 def extend(
     problem: Problem, obstacle_cov: jax.Array, keep: jax.Array, start: StartNodes, sample: jax.Array, active: jax.Array,
     cfg: PlannerConfig, batch_axis: str | None = None, prediction: Prediction | None = None,
-) -> tuple[Branch, Branch, jax.Array, jax.Array]:
+) -> tuple[Branch, Branch, ExtendCounts]:
     """Alg. 1, extension and connection: steers ``M`` lanes from the nodes ``start`` towards
     ``sample [2]`` (lanes with ``active [M]`` False do nothing), then each lane steers
     from the end of its feasible prefix towards the goal, unless that prefix is empty,
@@ -226,9 +240,10 @@ def extend(
 
     A lane starts its goal connection as soon as its own extension stops, so lanes with
     short extensions fill the steps that long ones need. Returns the extensions, the
-    goal connections (length 0 unless they end in the goal region), and two counters
-    ``[]``: lane-steps evaluated, and those evaluated for running lanes (the rest is
-    padding)."""
+    goal connections (length 0 unless they end in the goal region), and ``ExtendCounts``:
+    lane-steps evaluated (every iteration of the loop, in a lock-step batch also those it
+    runs for other members), those of running lanes (the rest is padding), and the stop
+    checks evaluated and selected."""
     m, s_max = active.shape[0], cfg.max_steps
     goal = problem.goal
     lane_ids = jnp.arange(m)
@@ -247,7 +262,7 @@ def extend(
         return jax.lax.optimization_barrier((nxt, ncov, errors_now, r, feasible, at_goal, done))
 
     def advance(carry):
-        lanes, records, live = carry
+        lanes, records, live, stops = carry
         running = lanes.phase != Lanes.STOPPED
         to_sample = lanes.phase == Lanes.TO_SAMPLE
         targets = jnp.where(to_sample[:, None], sample, goal)
@@ -265,9 +280,11 @@ def extend(
                 return lambda *node: can_stop(lane, *node[:4], problem, obstacle_cov, keep, cfg, prediction,
                                               *node[4:])
 
-            first = on_selected(towards(0), running & feasible, nodes, cfg.stop_batch, batch_axis)
-            second = on_selected(towards(1), running & feasible & ~first, nodes, cfg.stop_batch, batch_axis)
+            selected = running & feasible
+            first, checked = on_selected(towards(0), selected, nodes, cfg.stop_batch, batch_axis)
+            second, checked_second = on_selected(towards(1), selected & ~first, nodes, cfg.stop_batch, batch_axis)
             feasible = feasible & (first | second)
+            stops = stops + jnp.stack([checked + checked_second, jnp.sum(selected) + jnp.sum(selected & ~first)])
         kept = running & feasible
         phase = jnp.minimum(lanes.phase, Lanes.TO_GOAL)
         slot = jnp.where(running, lanes.step, s_max)  # stopped lanes write nothing
@@ -296,7 +313,7 @@ def extend(
                                   where_kept(err, lanes.prev_errors)),
             length=length, end_at_goal=end_at_goal,
         )
-        return lanes, records, live + jnp.sum(lanes.phase != Lanes.STOPPED)
+        return lanes, records, live + jnp.sum(lanes.phase != Lanes.STOPPED), stops
 
     def in_flight(lanes):
         return jnp.any(lanes.phase != Lanes.STOPPED)
@@ -312,10 +329,12 @@ def extend(
         prev_errors=jax.vmap(tracking_errors, (0, None))(start.state, sample),
         length=jnp.zeros((m, 2), jnp.int32), end_at_goal=jnp.zeros((m, 2), bool),
     )
-    (lanes, records, live), steps = jax.lax.while_loop(
-        lambda c: any_in_batch(in_flight(c[0][0]), batch_axis),
-        lambda c: (advance(c[0]), c[1] + in_flight(c[0][0])), ((lanes, records, jnp.sum(active)), 0))
+    init = (lanes, records, jnp.sum(active).astype(jnp.int32), jnp.zeros(2, jnp.int32))
+    (lanes, records, live, stops), steps = jax.lax.while_loop(
+        lambda c: any_in_batch(in_flight(c[0][0]), batch_axis), lambda c: (advance(c[0]), c[1] + 1), (init, 0))
     records = records.replace(length=lanes.length)
     branches = [jax.tree.map(lambda x, p=p: x[:, p], records) for p in range(2)]
     connect = branches[1].replace(length=jnp.where(lanes.end_at_goal[:, 1], lanes.length[:, 1], 0))
-    return branches[0], connect, steps * m, live
+    counts = ExtendCounts(lane_steps=jnp.asarray(steps * m, jnp.int32), live_steps=live, stop_checks=stops[0],
+                          stop_checks_used=stops[1])
+    return branches[0], connect, counts

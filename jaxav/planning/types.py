@@ -60,12 +60,18 @@ class Path:
 
 @struct.dataclass
 class PlanStats:
-    """Counters of one plan, for the benchmark (padding waste) and debugging."""
+    """Counters of one plan, for the benchmark (padding waste) and debugging. The work
+    counters count what was evaluated for this problem, in a lock-step batch (vmapped
+    with a ``batch_axis``) also the loop iterations it ran only because another member
+    was not done; planned alone, ``loop_iterations == iterations``."""
 
-    iterations: jax.Array  # [] int32, samples processed
+    iterations: jax.Array  # [] int32, samples processed (Alg. 1 iterations of this problem's own)
     goal_nodes: jax.Array  # [] int32, nodes inside the goal region
-    lane_steps: jax.Array  # [] int32, steps evaluated: lanes x steps run, stopped lanes included
+    loop_iterations: jax.Array  # [] int32, tree-growth loop iterations evaluated
+    lane_steps: jax.Array  # [] int32, steps evaluated: lanes x extension-loop iterations, stopped lanes included
     live_steps: jax.Array  # [] int32, steps evaluated for lanes still running (kept, or the infeasible last one)
+    stop_checks: jax.Array  # [] int32, stop manoeuvres evaluated (``steer.on_selected`` rounds x stop_batch)
+    stop_checks_used: jax.Array  # [] int32, those of nodes selected for a stop check
 
 
 @struct.dataclass

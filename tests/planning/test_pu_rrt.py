@@ -165,6 +165,19 @@ def test_vmap_and_batch_planners_equal_one_at_a_time(plan):
             assert int(got.tree.num_nodes) == int(one.tree.num_nodes), (name, i)
             for x, y in zip(jax.tree.leaves(got.path), jax.tree.leaves(one.path)):
                 np.testing.assert_allclose(x, y, rtol=1e-5, atol=1e-5, err_msg=f"{name} problem {i}")
+            # The work counters: the problem's own work is the same in every form; a
+            # lock-step group evaluates its longest member's loop iterations for both.
+            mine, alone = got.stats, one.stats
+            assert int(alone.loop_iterations) == int(alone.iterations)
+            assert (int(alone.stop_checks_used) > 0) == (int(alone.iterations) > 0)  # a blocked start grows nothing
+            for field in ("iterations", "goal_nodes", "live_steps", "stop_checks_used"):
+                assert int(getattr(mine, field)) == int(getattr(alone, field)), (name, i, field)
+            if name == "groups of 2":
+                group = [int(single[j].stats.iterations) for j in (i - i % 2, i - i % 2 + 1)]
+                assert int(mine.loop_iterations) == max(group), (name, i)
+                assert int(mine.lane_steps) >= int(alone.lane_steps) and int(mine.stop_checks) >= int(alone.stop_checks)
+            else:
+                assert int(mine.lane_steps) == int(alone.lane_steps) and int(mine.stop_checks) == int(alone.stop_checks)
 
 
 def test_no_obstacles_reaches_the_goal(plan):

@@ -66,12 +66,13 @@ def test_a_branch_that_dies_early_costs_its_own_steps_not_thirty():
     the stop check, which would end every lane on its first step here.)"""
     problem = make_problem([(8.3, 1, 0.0)], ego=(0.0, 5.4, 0.0, 10.0), goal=(60.0, 5.4))
     m = CFG.num_candidates
-    branch, connect, lane_steps, live = run_extend(problem, jnp.array([60.0, 5.4]), jnp.ones(m, bool),
-                                                   dataclasses.replace(CFG, stop_check=False))
+    branch, connect, counts = run_extend(problem, jnp.array([60.0, 5.4]), jnp.ones(m, bool),
+                                         dataclasses.replace(CFG, stop_check=False))
     kept = int(branch.length[0])
     np.testing.assert_array_equal(branch.length, kept)
     assert 1 <= kept <= 3 and int(connect.length.sum()) == 0
-    assert int(lane_steps) == int(live) == m * (kept + 2)
+    assert int(counts.lane_steps) == int(counts.live_steps) == m * (kept + 2)
+    assert int(counts.stop_checks) == int(counts.stop_checks_used) == 0
 
 
 def test_on_selected_evaluates_only_the_selected_entries_in_rounds():
@@ -85,8 +86,9 @@ def test_on_selected_evaluates_only_the_selected_entries_in_rounds():
                 calls.append(x.shape)  # traced once, for one entry
                 return x > 0
 
-            got = jax.jit(lambda v, s, w=width: on_selected(positive, s, (v,), w))(values, selected)
+            got, evaluated = jax.jit(lambda v, s, w=width: on_selected(positive, s, (v,), w))(values, selected)
             np.testing.assert_array_equal(got, selected & (values > 0))
+            assert int(evaluated) == -(-int(selected.sum()) // width) * width  # whole rounds
             assert calls == [()]
 
 
@@ -123,7 +125,7 @@ def test_kept_prefix_is_feasible_and_consecutive():
     problem = make_problem([(20.0, 1, 2.0), (10.0, 2, 8.0)])
     m = 6
     targets = jnp.array([30.0, 9.0])
-    branch, connect, lane_steps, live = run_extend(problem, targets, jnp.array([True] * 5 + [False]))
+    branch, connect, counts = run_extend(problem, targets, jnp.array([True] * 5 + [False]))
     assert int(branch.length[5]) == 0 and int(connect.length[5]) == 0
     keep = risk.kept_obstacles(problem.obstacles, CFG)
     s_j = risk.obstacle_covariance(problem.obstacles, CFG)
@@ -137,7 +139,8 @@ def test_kept_prefix_is_feasible_and_consecutive():
             road = jax.vmap(lambda p: ROAD.contains(p[:3], problem.ego_half_extent))(b.state[lane, :n])
             assert bool(jnp.all(r < 1 - CFG.p_safe)) and not bool(hit.any()) and bool(road.all())
             np.testing.assert_allclose(r, b.risk[lane, :n], rtol=1e-4, atol=1e-6)
-    assert int(live) < int(lane_steps) or int(lane_steps) == 0
+    assert int(counts.live_steps) < int(counts.lane_steps) or int(counts.lane_steps) == 0
+    assert 0 < int(counts.stop_checks_used) <= int(counts.stop_checks)
 
 
 def test_a_goal_connection_enters_a_goal_region_smaller_than_the_reach_radius():
@@ -146,7 +149,7 @@ def test_a_goal_connection_enters_a_goal_region_smaller_than_the_reach_radius():
     step is 0.8-1 m), instead of stopping at the first step within 1 m of the goal."""
     for goal_x in (20.0, 20.3, 20.6, 20.9):
         problem = make_problem(goal=(goal_x, 5.4)).replace(goal_radius=jnp.asarray(0.5))
-        branch, connect, _, _ = run_extend(problem, jnp.array([10.0, 5.4]), jnp.ones(2, bool))
+        branch, connect, _ = run_extend(problem, jnp.array([10.0, 5.4]), jnp.ones(2, bool))
         assert int(branch.length[0]) > 0 and int(connect.length[0]) > 0, goal_x
         end = np.asarray(connect.state[0, int(connect.length[0]) - 1, :2])
         assert np.hypot(*(end - np.array([goal_x, 5.4]))) <= 0.5
