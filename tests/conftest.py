@@ -14,7 +14,8 @@ one costs less than compiling it (six test files on two workers: 91 s of CPU tim
 only programs of 0.5 s or more kept, 80 s with all).
 
 The suite's time is mostly compilation, so its programs are compiled for compile time
-(``TEST_XLA_FLAGS``, each unless the caller's ``XLA_FLAGS`` set that flag): at XLA's lowest
+(``TEST_XLA_FLAGS``, each unless the caller's ``XLA_FLAGS`` set that flag, set as this file is
+imported, before jax: set later, a run without xdist compiled at the defaults): at XLA's lowest
 backend optimisation level (``--xla_backend_optimization_level=0``; the suite's time before
 and after: README, Measured figures), and with the CPU backend's elemental emitters for
 fusions instead of its MLIR fusion emitters (``--xla_cpu_use_fusion_emitters=false``: a
@@ -30,21 +31,22 @@ import pathlib
 import shutil
 import tempfile
 
-import jax
-import jax.numpy as jnp
-import pytest
+TEST_XLA_FLAGS = ("--xla_backend_optimization_level=0", "--xla_cpu_use_fusion_emitters=false")
+for _flag in TEST_XLA_FLAGS:  # before jax is imported: XLA reads XLA_FLAGS once, when jaxlib loads
+    if _flag.split("=")[0] not in os.environ.get("XLA_FLAGS", ""):
+        os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {_flag}".strip()
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import pytest  # noqa: E402
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 KITTI_ROOT = ROOT.parent / "shared" / "data" / "kitti" / "training"
 MIN_CACHED_COMPILE_S = 0.0  # s, programs that took less to compile are not kept
-TEST_XLA_FLAGS = ("--xla_backend_optimization_level=0", "--xla_cpu_use_fusion_emitters=false")
 
 
 def pytest_configure(config):
     config.addinivalue_line("markers", "slow: a check that takes tens of seconds (deselect with -m 'not slow')")
-    for flag in TEST_XLA_FLAGS:  # before JAX starts its backend
-        if flag.split("=")[0] not in os.environ.get("XLA_FLAGS", ""):
-            os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {flag}".strip()
     if "JAX_COMPILATION_CACHE_DIR" not in os.environ:  # the controller (or a plain run): the workers inherit it
         config.jaxav_cache = tempfile.mkdtemp(prefix="jaxav-tests-jax-cache-")
         os.environ["JAX_COMPILATION_CACHE_DIR"] = config.jaxav_cache
