@@ -104,8 +104,9 @@ def _single(cfg, keys, problems, n: int, repeats: int) -> dict:
 def useful_fractions(stats) -> dict:
     """The shares of the work a batch evaluated that decided something (``PlanStats``
     counters summed over the batch): tree iterations of members still planning, lane-steps
-    of running lanes, stop checks of selected nodes. A lock-step group evaluates its
-    longest member's loop iterations for every member (1.0 for iterations in the map)."""
+    of running lanes, stop checks of selected nodes. Lock-step slots evaluate every loop
+    iteration for each of them, also for a problem that is done while others are not
+    (1.0 for iterations in the map)."""
     total = {name: int(np.sum(getattr(stats, name))) for name in
              ("iterations", "loop_iterations", "live_steps", "lane_steps", "stop_checks_used", "stop_checks")}
     return {"tree_iterations": total["iterations"] / max(total["loop_iterations"], 1),
@@ -118,18 +119,19 @@ def _throughput(cfg, keys, problems, repeats: int) -> tuple[dict, PlanResult]:
     of their work that was useful, and the sequential map's results."""
     b = keys.shape[0]
     out, mapped = {}, None
-    strategies = {"map (one problem at a time)": 1, "groups of 4 in lock-step": 4, f"vmap (all {b} in lock-step)": b}
-    for name, group in strategies.items():
-        if b % group:
+    strategies = {"map (one problem at a time)": 1, "4 slots in lock-step, refilled": 4,
+                  "16 slots in lock-step, refilled": 16, f"all {b} in lock-step": b}
+    for name, slots in strategies.items():
+        if slots > b:
             continue
-        fn = jax.jit(make_batch_planner(cfg, group_size=group))
+        fn = jax.jit(make_batch_planner(cfg, slots))
         t0 = time.perf_counter()
         results = jax.block_until_ready(fn(keys, problems))
         compile_s = time.perf_counter() - t0
         seconds = _fastest(lambda: jax.block_until_ready(fn(keys, problems)), repeats)
         out[name] = {"compile_and_first_run_s": compile_s, "seconds": seconds, "plans_per_s": b / seconds,
                      "useful_fraction": useful_fractions(results.stats)}
-        mapped = results if group == 1 else mapped
+        mapped = results if slots == 1 else mapped
     # Both cores: the map strategy on two halves from two host threads (XLA runs one
     # sequential computation per call; the calls run concurrently).
     fn = jax.jit(make_batch_planner(cfg))

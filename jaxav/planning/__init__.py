@@ -1,7 +1,7 @@
 """Chance-constrained closed-loop RRT: PU-RRT, with CC-RRT and CL-RRT as configurations.
 
 ``make_planner(cfg)(key, problem) -> PlanResult`` plans once (Alg. 1 and 3); jit it and
-vmap it, or use ``make_batch_planner(cfg, group_size)(keys, problems)`` for batches;
+vmap it, or use ``make_batch_planner(cfg, slots)(keys, problems)`` for batches (``batch``);
 ``make_replanner(cfg)(key, problem, previous_path) -> PlanResult`` is one cycle of the
 execution loop (Alg. 2). Problems hold arrays only (``Problem``, with
 ``jaxav.datatypes.DrivableArea``, ``ObstacleBelief`` and ``Road``);
@@ -14,7 +14,8 @@ from jaxav.planning import prediction, risk, stopping
 from jaxav.planning.config import PlannerConfig
 from jaxav.planning.map_file import MapError, load_area, load_lanes, load_scene
 from jaxav.planning.problem import ProblemError, problem_from_scenario, problem_with_beliefs, validate_problem
-from jaxav.planning.pu_rrt import make_batch_planner, make_planner, make_replanner
+from jaxav.planning.batch import make_batch_planner
+from jaxav.planning.pu_rrt import make_planner, make_replanner
 from jaxav.planning.tree import Tree
 from jaxav.planning.types import Path, PlanResult, PlanStats, Problem
 

@@ -2,9 +2,10 @@
 (Alg. 3) and one replanning cycle of the execution loop (Alg. 2).
 
 ``make_planner(cfg)`` returns ``plan(key, problem) -> PlanResult``, a pure function of
-arrays written for one problem: jit it, vmap it over problems (``make_batch_planner``
-picks how a batch is run). The key only draws the samples; the same key and problem
-give the same tree and path.
+arrays written for one problem: jit it, vmap it over problems (``batch.make_batch_planner``
+picks how a batch is run). It is Alg. 1 and 3 as top-level steps on a ``Growth``:
+``start_growth``, ``grow_step`` while ``growing`` (``grow_tree``), ``finish``. The key only
+draws the samples; the same key and problem give the same tree and path.
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ from typing import Callable
 
 import jax
 import jax.numpy as jnp
+from flax import struct
 
 from jaxav.datatypes import swept_box
 from jaxav.geometry import fast_atan2, points_in_boxes, wrap_angle
@@ -105,56 +107,91 @@ def _sanitise(problem: Problem) -> Problem:
     return problem.replace(ego_state=problem.ego_state.at[2].set(wrap_angle(problem.ego_state[2])))
 
 
-def grow_tree(
-    key: jax.Array, problem: Problem, input_ok: jax.Array, cfg: PlannerConfig, batch_axis: str | None = None,
-) -> tuple[tree_lib.Tree, jax.Array, jax.Array, PlanStats]:
-    """Alg. 1: returns the tree, whether the start is feasible and inside the goal region
-    (both ``[]`` bool), and the counters. Nothing grows unless ``input_ok []`` and the
-    start is feasible. ``batch_axis``: see ``steer.any_in_batch``; a problem that is
-    done sits out the rest of its batch's iterations."""
+@struct.dataclass
+class Growth:
+    """Alg. 1's loop state for one problem (``start_growth``, then ``grow_step`` while
+    ``growing``): the tree and the counters, with the constants its iterations read."""
+
+    tree: tree_lib.Tree
+    iterations: jax.Array  # [] int32, samples processed
+    goal_nodes: jax.Array  # [] int32, nodes inside the goal region
+    work: dict  # PlanStats' work counters, each [] int32
+    problem: Problem  # sanitised (``_sanitise``)
+    samples: jax.Array  # [max_iterations, 2] (``sample_targets``)
+    keep: jax.Array  # [K] obstacles the chance constraint checks (``risk.kept_obstacles``)
+    obstacle_cov: jax.Array  # [K, 2, 2] (``risk.obstacle_covariance``)
+    prediction: prediction_lib.Prediction
+    input_ok: jax.Array  # [] bool, the problem passes ``passes_checks``
+    start_ok: jax.Array  # [] bool, the start is feasible (and the input valid)
+    start_at_goal: jax.Array  # [] bool
+
+    def stats(self) -> PlanStats:
+        return PlanStats(iterations=self.iterations, goal_nodes=self.goal_nodes, **self.work)
+
+
+WORK_COUNTERS = ("loop_iterations", "lane_steps", "live_steps", "stop_checks", "stop_checks_used")
+
+
+def start_growth(key: jax.Array, problem: Problem, cfg: PlannerConfig) -> Growth:
+    """Alg. 1, before the loop: the input checked (``passes_checks``) and sanitised, the
+    root's checks (the start must be inside the area, free and within the chance
+    constraint), the samples and a tree holding the root. Nothing grows unless the input
+    is valid and the start feasible."""
+    input_ok = passes_checks(problem)
+    problem = _sanitise(problem)
     obs, half = problem.obstacles, problem.ego_half_extent
     keep = risk_lib.kept_obstacles(obs, cfg)
     obstacle_cov = risk_lib.obstacle_covariance(obs, cfg)
-    prediction = prediction_lib.predict(obs, keep, cfg)
     root, root_cov = problem.ego_state, problem.ego_cov
     root_risk, root_collision = risk_lib.pose_checks(root[:3], root_cov, 0.0, half, obs, obstacle_cov, keep)
     area_risk, root_inside = problem.area.check(root[:3], half, root_cov[:2, :2])
     root_risk = root_risk + area_risk if cfg.boundary_chance else root_risk
     start_ok = root_inside & ~root_collision & risk_lib.chance_ok(root_risk, 0.0, problem.risk_bound, cfg)
     start_at_goal = jnp.sum((root[:2] - problem.goal) ** 2) <= problem.goal_radius**2
-    tree = tree_lib.init(root, root_cov, root_risk, start_at_goal, cfg.max_nodes)
-    samples = sample_targets(key, problem, keep, cfg)
     zero = jnp.asarray(0, jnp.int32)
+    return Growth(
+        tree=tree_lib.init(root, root_cov, root_risk, start_at_goal, cfg.max_nodes),
+        iterations=zero, goal_nodes=start_at_goal.astype(jnp.int32), work={name: zero for name in WORK_COUNTERS},
+        problem=problem, samples=sample_targets(key, problem, keep, cfg), keep=keep, obstacle_cov=obstacle_cov,
+        prediction=prediction_lib.predict(obs, keep, cfg), input_ok=input_ok, start_ok=start_ok & input_ok,
+        start_at_goal=start_at_goal,
+    )
 
-    def growing(carry):
-        tree, it, goal_nodes, _ = carry
-        return ((it < cfg.max_iterations) & (tree.num_nodes < cfg.max_nodes) & (goal_nodes < cfg.max_goal_nodes)
-                & input_ok & start_ok & ~start_at_goal)
 
-    def iteration(carry):
-        tree, it, goal_nodes, work = carry
-        running = growing(carry)
-        # Steer the M candidates towards the sample, then on towards the goal; keep the
-        # feasible prefixes, and the goal connections that reach the goal.
-        sample = samples[jnp.minimum(it, cfg.max_iterations - 1)]
-        slots, active = select_candidates(tree, sample, goal_nodes, cfg)
-        branch, connect, counts = extend(problem, obstacle_cov, keep, tree_lib.start_nodes(tree, slots), sample,
-                                         active & running, cfg, batch_axis, prediction)
-        end = tree_lib.end_slots(tree, branch)  # where each connection hangs from
-        attached = (branch.length > 0) & (end < cfg.max_nodes)
-        connect = connect.replace(length=jnp.where(attached, connect.length, 0))
-        both = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), branch, connect)
-        tree, _ = tree_lib.insert(tree, jnp.concatenate([slots, jnp.where(attached, end, 0)]), both)
-        goal_nodes = jnp.sum(tree.at_goal & tree.valid).astype(jnp.int32)
-        done = {"loop_iterations": 1, **{f.name: getattr(counts, f.name) for f in dataclasses.fields(counts)}}
-        work = {name: work[name] + done[name] for name in work}
-        return tree, it + running, goal_nodes, work
+def growing(growth: Growth, cfg: PlannerConfig) -> jax.Array:
+    """``[]`` bool, Alg. 1's loop condition: samples, node budget and goal nodes left, a
+    valid input and a feasible start that is not in the goal region already."""
+    return ((growth.iterations < cfg.max_iterations) & (growth.tree.num_nodes < cfg.max_nodes)
+            & (growth.goal_nodes < cfg.max_goal_nodes) & growth.start_ok & ~growth.start_at_goal)
 
-    work = {name: zero for name in ("loop_iterations", "lane_steps", "live_steps", "stop_checks", "stop_checks_used")}
-    init = (tree, zero, start_at_goal.astype(jnp.int32), work)
-    tree, it, goal_nodes, work = jax.lax.while_loop(
-        lambda carry: any_in_batch(growing(carry), batch_axis), iteration, init)
-    return tree, start_ok, start_at_goal, PlanStats(iterations=it, goal_nodes=goal_nodes, **work)
+
+def grow_step(growth: Growth, cfg: PlannerConfig, batch_axis: str | None = None) -> Growth:
+    """One iteration of Alg. 1: the next sample, its ``M`` candidate nodes
+    (``select_candidates``), their extensions towards it and on towards the goal
+    (``steer.extend``), the feasible prefixes and the goal connections that reach the goal
+    inserted into the tree. A problem that is not ``growing`` changes nothing but its work
+    counters (it sits out a lock-step batch's iteration; ``batch_axis``: see
+    ``steer.any_in_batch``)."""
+    tree, running = growth.tree, growing(growth, cfg)
+    sample = growth.samples[jnp.minimum(growth.iterations, cfg.max_iterations - 1)]
+    slots, active = select_candidates(tree, sample, growth.goal_nodes, cfg)
+    branch, connect, counts = extend(growth.problem, growth.obstacle_cov, growth.keep, tree_lib.start_nodes(tree, slots),
+                                     sample, active & running, cfg, batch_axis, growth.prediction)
+    end = tree_lib.end_slots(tree, branch)  # where each connection hangs from
+    attached = (branch.length > 0) & (end < cfg.max_nodes)
+    connect = connect.replace(length=jnp.where(attached, connect.length, 0))
+    both = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), branch, connect)
+    tree, _ = tree_lib.insert(tree, jnp.concatenate([slots, jnp.where(attached, end, 0)]), both)
+    done = {"loop_iterations": 1, **{f.name: getattr(counts, f.name) for f in dataclasses.fields(counts)}}
+    return growth.replace(tree=tree, iterations=growth.iterations + running,
+                          goal_nodes=jnp.sum(tree.at_goal & tree.valid).astype(jnp.int32),
+                          work={name: growth.work[name] + done[name] for name in WORK_COUNTERS})
+
+
+def grow_tree(growth: Growth, cfg: PlannerConfig, batch_axis: str | None = None) -> Growth:
+    """Alg. 1: ``grow_step`` while ``growing`` (in a lock-step batch, while any member is)."""
+    return jax.lax.while_loop(lambda g: any_in_batch(growing(g, cfg), batch_axis),
+                              lambda g: grow_step(g, cfg, batch_axis), growth)
 
 
 def select_path(tree: tree_lib.Tree, problem: Problem, cfg: PlannerConfig) -> tuple[jax.Array, jax.Array, jax.Array]:
@@ -195,51 +232,26 @@ def make_planner(cfg: PlannerConfig, batch_axis: str | None = None) -> Callable[
     """``plan(key, problem) -> PlanResult`` for one problem: jit it, vmap it. With
     ``batch_axis`` it must be vmapped with ``axis_name=batch_axis`` (``make_batch_planner``
     does), which makes vmapped plans much cheaper and gives the same results."""
-
-    def plan(key: jax.Array, problem: Problem) -> PlanResult:
-        input_ok = passes_checks(problem)
-        problem = _sanitise(problem)
-        tree, start_ok, start_at_goal, stats = grow_tree(key, problem, input_ok, cfg, batch_axis)
-        leaf, reached, cost_ub = select_path(tree, problem, cfg)
-        start_ok = start_ok & input_ok
-        reached = (reached | start_at_goal) & start_ok
-        leaf = jnp.where(start_ok, leaf, 0)
-        status = jnp.select([~input_ok, ~start_ok, reached], [PlanResult.INVALID_INPUT, PlanResult.START_INFEASIBLE,
-                                                                PlanResult.REACHED], PlanResult.FALLBACK)
-        return PlanResult(
-            path=extract_path(tree, leaf, input_ok, cfg),
-            status=status.astype(jnp.int32),
-            cost_ub=jnp.where(reached, cost_ub, jnp.inf),
-            reused_previous=jnp.asarray(False),
-            tree=tree,
-            stats=stats,
-        )
-
-    return plan
+    return lambda key, problem: finish(grow_tree(start_growth(key, problem, cfg), cfg, batch_axis), cfg)
 
 
-def make_batch_planner(cfg: PlannerConfig, group_size: int = 1) -> Callable[[jax.Array, Problem], PlanResult]:
-    """``plan_batch(keys [B], problems [B]) -> PlanResult [B]``, ``B`` a multiple of
-    ``group_size``: each group of ``group_size`` problems is planned in lock-step
-    (vmapped, its loops running until the whole group is done, see
-    ``steer.any_in_batch``) and the groups one after another (``lax.map``). Problems
-    need very different numbers of iterations and a group runs as long as its slowest
-    member, so on a CPU ``group_size=1`` (a plain sequential map) is fastest; on an
-    accelerator use the whole batch. Results equal planning one problem at a time."""
-    if group_size == 1:
-        plan = make_planner(cfg)
-        return lambda keys, problems: jax.lax.map(lambda args: plan(*args), (keys, problems))
-    group = jax.vmap(make_planner(cfg, batch_axis="group"), axis_name="group")
-
-    def plan_batch(keys: jax.Array, problems: Problem) -> PlanResult:
-        if keys.shape[0] % group_size:
-            raise ValueError(f"batch of {keys.shape[0]} problems is not a multiple of group_size={group_size}")
-        groups = keys.shape[0] // group_size  # explicit sizes: a -1 cannot be solved for zero-size leaves
-        grouped = jax.tree.map(lambda x: x.reshape((groups, group_size) + x.shape[1:]), (keys, problems))
-        out = jax.lax.map(lambda args: group(*args), grouped)
-        return jax.tree.map(lambda x: x.reshape((groups * group_size,) + x.shape[2:]), out)
-
-    return plan_batch
+def finish(growth: Growth, cfg: PlannerConfig) -> PlanResult:
+    """Alg. 3 on a grown tree: the path (``select_path``, ``extract_path``) and the
+    status (invalid input, infeasible start, reached or fallback)."""
+    tree, start_ok = growth.tree, growth.start_ok
+    leaf, reached, cost_ub = select_path(tree, growth.problem, cfg)
+    reached = (reached | growth.start_at_goal) & start_ok
+    leaf = jnp.where(start_ok, leaf, 0)
+    status = jnp.select([~growth.input_ok, ~start_ok, reached], [PlanResult.INVALID_INPUT, PlanResult.START_INFEASIBLE,
+                                                                  PlanResult.REACHED], PlanResult.FALLBACK)
+    return PlanResult(
+        path=extract_path(tree, leaf, growth.input_ok, cfg),
+        status=status.astype(jnp.int32),
+        cost_ub=jnp.where(reached, cost_ub, jnp.inf),
+        reused_previous=jnp.asarray(False),
+        tree=tree,
+        stats=growth.stats(),
+    )
 
 
 def check_path(path: Path, problem: Problem, cfg: PlannerConfig) -> tuple[jax.Array, jax.Array]:

@@ -149,6 +149,33 @@ def test_same_key_same_path_and_another_key_another_tree(plan, lane_change):
     assert not np.array_equal(np.asarray(a.tree.state), np.asarray(c.tree.state))
 
 
+def queue_loop_iterations(own: list[int], slots: int) -> list[int]:
+    """The lock-step iterations each problem of ``batch.make_batch_planner(cfg, slots)``
+    is stepped, by brute force from their own iteration counts: the slots take the
+    problems in order, a problem leaves its slot after its last own iteration (one that
+    grows nothing at the start leaves before the first, one loaded later after one idle
+    iteration), and a slot left without a problem steps its last one until all are done."""
+    owner, left, nxt = list(range(slots)), [own[s] for s in range(slots)], slots
+    active, loops = [True] * slots, [0] * len(own)
+
+    def refill():
+        nonlocal nxt
+        for s in range(slots):
+            if active[s] and left[s] == 0:
+                if nxt < len(own):
+                    owner[s], left[s], nxt = nxt, own[nxt], nxt + 1
+                else:
+                    active[s] = False
+
+    refill()
+    while any(active):
+        for s in range(slots):
+            loops[owner[s]] += 1
+            left[s] = max(left[s] - active[s], 0)
+        refill()
+    return loops
+
+
 @pytest.mark.slow
 def test_vmap_and_batch_planners_equal_one_at_a_time(plan):
     problems = [make_problem(LANE_CHANGE), make_problem(LANE_CHANGE[:2], goal=(35.0, 9.0)), make_problem(()),
@@ -157,7 +184,7 @@ def test_vmap_and_batch_planners_equal_one_at_a_time(plan):
     keys = jax.random.split(jax.random.key(5), len(problems))
     single = [plan(k, p) for k, p in zip(keys, problems)]
     for name, fn in [("vmap", jax.vmap(make_planner(CFG))), ("map", make_batch_planner(CFG)),
-                     ("groups of 2", make_batch_planner(CFG, group_size=2))]:
+                     ("2 slots", make_batch_planner(CFG, slots=2))]:
         out = jax.jit(fn)(keys, batch)
         for i, one in enumerate(single):
             got = jax.tree.map(lambda x: x[i], out)
@@ -172,9 +199,9 @@ def test_vmap_and_batch_planners_equal_one_at_a_time(plan):
             assert (int(alone.stop_checks_used) > 0) == (int(alone.iterations) > 0)  # a blocked start grows nothing
             for field in ("iterations", "goal_nodes", "live_steps", "stop_checks_used"):
                 assert int(getattr(mine, field)) == int(getattr(alone, field)), (name, i, field)
-            if name == "groups of 2":
-                group = [int(single[j].stats.iterations) for j in (i - i % 2, i - i % 2 + 1)]
-                assert int(mine.loop_iterations) == max(group), (name, i)
+            if name == "2 slots":
+                own = [int(one.stats.iterations) for one in single]
+                assert int(mine.loop_iterations) == queue_loop_iterations(own, 2)[i], (name, i)
                 assert int(mine.lane_steps) >= int(alone.lane_steps) and int(mine.stop_checks) >= int(alone.stop_checks)
             else:
                 assert int(mine.lane_steps) == int(alone.lane_steps) and int(mine.stop_checks) == int(alone.stop_checks)
