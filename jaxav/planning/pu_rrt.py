@@ -175,8 +175,9 @@ def grow_step(growth: Growth, cfg: PlannerConfig, batch_axis: str | None = None)
     tree, running = growth.tree, growing(growth, cfg)
     sample = growth.samples[jnp.minimum(growth.iterations, cfg.max_iterations - 1)]
     slots, active = select_candidates(tree, sample, growth.goal_nodes, cfg)
-    branch, connect, counts = extend(growth.problem, growth.obstacle_cov, growth.keep, tree_lib.start_nodes(tree, slots),
-                                     sample, active & running, cfg, batch_axis, growth.prediction)
+    start = tree_lib.start_nodes(tree, slots)
+    branch, connect, counts = extend(growth.problem, growth.obstacle_cov, growth.keep, start, sample,
+                                     active & running, cfg, batch_axis, growth.prediction)
     end = tree_lib.end_slots(tree, branch)  # where each connection hangs from
     attached = (branch.length > 0) & (end < cfg.max_nodes)
     connect = connect.replace(length=jnp.where(attached, connect.length, 0))

@@ -192,16 +192,27 @@ def any_in_batch(flag: jax.Array, batch_axis: str | None) -> jax.Array:
 
 
 def on_selected(
-    fn, selected: jax.Array, args: tuple, width: int, batch_axis: str | None = None,
+    fn, selected: jax.Array, args: tuple, width: int, batch_axis: str | None = None, shared: tuple = (),
 ) -> tuple[jax.Array, jax.Array]:
-    """``fn`` (one entry's args to a ``[]`` bool) on the entries of ``args`` (arrays ``[M,
+    """``fn(*shared, *entry)`` (to a ``[]`` bool) on the entries of ``args`` (arrays ``[M,
     ...]``) where ``selected [M]``, ``width`` entries at a time in ``ceil(count / width)``
-    rounds of a while loop; False elsewhere. On a CPU a vmapped function costs about the
-    same per entry whether or not its result is used, so an expensive check (the stop
-    check: 2-4 us a node) is paid only where it decides something. ``batch_axis``: see
-    ``any_in_batch`` (a round with nothing selected writes nothing; a lock-step batch
-    runs as many rounds as its member with the most). Returns the results ``[M]`` and the
-    entries evaluated ``[]`` (rounds run x ``width``)."""
+    rounds of a while loop; False elsewhere. ``shared`` is what every entry of the problem
+    reads (its obstacles, lanes, ...). On a CPU a vmapped function costs about the same
+    per entry whether or not its result is used, so an expensive check (the stop check:
+    2-4 us a node) is paid only where it decides something. Returns the results ``[M]``
+    and the entries evaluated ``[]`` (rounds run x ``width``).
+
+    With ``batch_axis`` (``any_in_batch``) the selected entries of every member of the
+    lock-step batch are pooled: member ``b`` evaluates the ``width`` entries at positions
+    ``b width ...`` of each round's ``S width`` in the batch's order, with their own
+    member's ``shared``, so the batch runs ``ceil(total / (S width))`` rounds, not as many
+    as its member with the most selected entries needs."""
+    if batch_axis is None:
+        return _on_selected_alone(fn, selected, args, width, shared)
+    return _on_selected_pooled(fn, selected, args, width, batch_axis, shared)
+
+
+def _on_selected_alone(fn, selected, args, width, shared):
     m = selected.shape[0]
     rank = jnp.cumsum(selected) - 1  # [M] position among the selected entries
     rounds = (jnp.sum(selected) + width - 1) // width
@@ -211,8 +222,37 @@ def on_selected(
         slot = jnp.where(selected & (rank // width == r), rank % width, width)  # [M] its place in this round
         entry = jnp.zeros(width, jnp.int32).at[slot].set(jnp.arange(m, dtype=jnp.int32), mode="drop")
         used = jnp.zeros(width, bool).at[slot].set(True, mode="drop")
-        result = jax.vmap(fn)(*[a[entry] for a in args])
+        result = jax.vmap(lambda *e: fn(*shared, *e))(*[a[entry] for a in args])
         return r + 1, out.at[jnp.where(used, entry, m)].set(result, mode="drop")
+
+    init = (jnp.asarray(0, rounds.dtype), jnp.zeros(m, bool))
+    ran, out = jax.lax.while_loop(lambda c: c[0] < rounds, one_round, init)
+    return out, (ran * width).astype(jnp.int32)
+
+
+def _on_selected_pooled(fn, selected, args, width, batch_axis, shared):
+    m, members = selected.shape[0], jax.lax.axis_size(batch_axis)
+    me = jax.lax.axis_index(batch_axis)
+    counts = jax.lax.all_gather(jnp.sum(selected), batch_axis)  # [S]
+    rank = jnp.where(selected, jnp.sum(jnp.where(jnp.arange(members) < me, counts, 0)) + jnp.cumsum(selected) - 1, -1)
+    per_round = members * width
+    rounds = (jnp.sum(counts) + per_round - 1) // per_round
+    every_rank = jax.lax.all_gather(rank, batch_axis).reshape(-1)  # [S M] each selected entry's position
+    every_args = jax.lax.all_gather(args, batch_axis)  # each [S, M, ...]
+    every_shared = jax.lax.all_gather(shared, batch_axis)  # each [S, ...]
+
+    def one_round(carry):
+        r, out = carry
+        position = r * per_round + me * width + jnp.arange(width)  # [w] the entries this member evaluates
+        match = every_rank[None, :] == position[:, None]  # [w, S M]
+        used, flat = jnp.any(match, -1), jnp.argmax(match, -1)
+        owner, entry = flat // m, flat % m
+        result = jax.vmap(lambda *e: fn(*e))(*jax.tree.map(lambda x: x[owner], every_shared),
+                                             *[a[owner, entry] for a in every_args])
+        results = jax.lax.all_gather(result & used, batch_axis).reshape(-1)  # [S w] this round's, in position order
+        mine = rank - r * per_round
+        ours = selected & (mine >= 0) & (mine < per_round)
+        return r + 1, jnp.where(ours, results[jnp.clip(mine, 0, per_round - 1)], out)
 
     ran, out = jax.lax.while_loop(lambda c: any_in_batch(c[0] < rounds, batch_axis), one_round,
                                   (jnp.asarray(0, rounds.dtype), jnp.zeros(m, bool)))
@@ -277,12 +317,14 @@ def extend(
                 nodes += (jax.vmap(stopping.held_steer, (0, 0, None))(lanes.state, nxt, cfg),)
 
             def towards(lane):
-                return lambda *node: can_stop(lane, *node[:4], problem, obstacle_cov, keep, cfg, prediction,
-                                              *node[4:])
+                return lambda problem, obstacle_cov, keep, prediction, *node: can_stop(
+                    lane, *node[:4], problem, obstacle_cov, keep, cfg, prediction, *node[4:])
 
+            shared = (problem, obstacle_cov, keep, prediction)
             selected = running & feasible
-            first, checked = on_selected(towards(0), selected, nodes, cfg.stop_batch, batch_axis)
-            second, checked_second = on_selected(towards(1), selected & ~first, nodes, cfg.stop_batch, batch_axis)
+            first, checked = on_selected(towards(0), selected, nodes, cfg.stop_batch, batch_axis, shared)
+            second, checked_second = on_selected(towards(1), selected & ~first, nodes, cfg.stop_batch, batch_axis,
+                                                 shared)
             feasible = feasible & (first | second)
             stops = stops + jnp.stack([checked + checked_second, jnp.sum(selected) + jnp.sum(selected & ~first)])
         kept = running & feasible

@@ -202,9 +202,11 @@ def test_vmap_and_batch_planners_equal_one_at_a_time(plan):
             if name == "2 slots":
                 own = [int(one.stats.iterations) for one in single]
                 assert int(mine.loop_iterations) == queue_loop_iterations(own, 2)[i], (name, i)
-                assert int(mine.lane_steps) >= int(alone.lane_steps) and int(mine.stop_checks) >= int(alone.stop_checks)
+                assert int(mine.lane_steps) >= int(alone.lane_steps)
             else:
                 assert int(mine.lane_steps) == int(alone.lane_steps) and int(mine.stop_checks) == int(alone.stop_checks)
+        # Lock-step slots pool their stop checks: a slot evaluates other slots' entries too.
+        assert int(out.stats.stop_checks.sum()) >= int(out.stats.stop_checks_used.sum()), name
 
 
 def test_no_obstacles_reaches_the_goal(plan):

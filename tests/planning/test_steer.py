@@ -92,6 +92,25 @@ def test_on_selected_evaluates_only_the_selected_entries_in_rounds():
             assert calls == [()]
 
 
+def test_on_selected_pools_the_entries_of_a_lock_step_batch():
+    """Vmapped with a batch axis, every member's selected entries are evaluated once,
+    with their own member's shared data, in ``ceil(total / (members x width))`` rounds."""
+    rng = np.random.default_rng(1)
+    values = rng.normal(size=(3, 11)).astype(np.float32)
+    offsets = np.array([0.5, -0.5, 0.0], np.float32)  # shared: one per member
+    selected = np.stack([rng.random(11) < 0.9, np.zeros(11, bool), rng.random(11) < 0.3])
+
+    def above(offset, x):
+        return x > offset
+
+    for width in (1, 2, 4):
+        got, evaluated = jax.jit(jax.vmap(lambda v, s, o, w=width: on_selected(above, s, (v,), w, "b", (o,)),
+                                          axis_name="b"))(values, selected, offsets)
+        np.testing.assert_array_equal(got, selected & (values > offsets[:, None]))
+        rounds = -(-int(selected.sum()) // (3 * width))
+        np.testing.assert_array_equal(evaluated, rounds * width)
+
+
 def test_the_stop_batch_does_not_change_the_extension():
     """The stops are checked for the steps that pass the rest only, ``stop_batch`` at a
     time: the branches equal those of every node checked in full (``node_checks``)."""
