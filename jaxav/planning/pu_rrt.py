@@ -129,7 +129,8 @@ class Growth:
         return PlanStats(iterations=self.iterations, goal_nodes=self.goal_nodes, **self.work)
 
 
-WORK_COUNTERS = ("loop_iterations", "lane_steps", "live_steps", "stop_checks", "stop_checks_used")
+# PlanStats beside the iterations and goal nodes: what a plan evaluated
+WORK_COUNTERS = tuple(f.name for f in dataclasses.fields(PlanStats) if f.name not in ("iterations", "goal_nodes"))
 
 
 def start_growth(key: jax.Array, problem: Problem, cfg: PlannerConfig) -> Growth:

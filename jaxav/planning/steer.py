@@ -247,8 +247,7 @@ def _on_selected_pooled(fn, selected, args, width, batch_axis, shared):
         match = every_rank[None, :] == position[:, None]  # [w, S M]
         used, flat = jnp.any(match, -1), jnp.argmax(match, -1)
         owner, entry = flat // m, flat % m
-        result = jax.vmap(lambda *e: fn(*e))(*jax.tree.map(lambda x: x[owner], every_shared),
-                                             *[a[owner, entry] for a in every_args])
+        result = jax.vmap(fn)(*jax.tree.map(lambda x: x[owner], every_shared), *[a[owner, entry] for a in every_args])
         results = jax.lax.all_gather(result & used, batch_axis).reshape(-1)  # [S w] this round's, in position order
         mine = rank - r * per_round
         ours = selected & (mine >= 0) & (mine < per_round)

@@ -61,9 +61,11 @@ class Path:
 @struct.dataclass
 class PlanStats:
     """Counters of one plan, for the benchmark (padding waste) and debugging. The work
-    counters count what was evaluated for this problem, in a lock-step batch (vmapped
-    with a ``batch_axis``) also the loop iterations it ran only because another member
-    was not done; planned alone, ``loop_iterations == iterations``."""
+    counters count what was evaluated for this problem; in a lock-step batch
+    (``batch.make_batch_planner`` with slots) also the loop iterations and extension
+    steps it ran only because another slot was not done, and its ``stop_checks`` are
+    those its slot evaluated, for any slot's nodes (they are pooled); planned alone,
+    ``loop_iterations == iterations``."""
 
     iterations: jax.Array  # [] int32, samples processed (Alg. 1 iterations of this problem's own)
     goal_nodes: jax.Array  # [] int32, nodes inside the goal region
