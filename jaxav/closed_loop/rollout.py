@@ -339,7 +339,9 @@ def stop_lane_of(problem: Problem, path: Path, cfg: ClosedLoopConfig) -> jax.Arr
                             driven_decel=cfg.stop_decel)
 
 
-def make_episode(cfg: ClosedLoopConfig, perceive: Perceive) -> Callable[[jax.Array, Scenario, jax.Array], Episodes]:
+def make_episode(
+    cfg: ClosedLoopConfig, perceive: Perceive, batch_axis: str | None = None,
+) -> Callable[[jax.Array, Scenario, jax.Array], Episodes]:
     """``episode(key, scenario, risk_bound) -> Episodes``: one episode from ``scenario``
     (module docstring), its motion noise, perception and planning keyed by ``key``,
     planned with the chance bound ``risk_bound = 1 - p_safe`` (``[]``, an argument: one
@@ -351,8 +353,13 @@ def make_episode(cfg: ClosedLoopConfig, perceive: Perceive) -> Callable[[jax.Arr
     frame surprises it (``events.surprised``: a belief has left the region predicted
     for it and the rest of the plan fails its re-check) or the ego's light has just
     put a stop line in its way (``signals.planner_area``); otherwise it drives on along
-    the last plan (status ``KEPT``)."""
-    replan = make_replanner(cfg.planner)
+    the last plan (status ``KEPT``). ``batch_axis``: vmap the episode with that
+    ``axis_name`` (``make_rollout`` does for ``group_size > 1``): the planner's loops then
+    run in lock-step (``steer.any_in_batch``) instead of vmap selecting their whole carries
+    every iteration. The episodes are those of one at a time but for rounding: XLA
+    compiles the batched arithmetic apart, and a plan that a rounding decides can differ
+    (16 default episodes in lock-step: 12 reach the goal against 11 one at a time)."""
+    replan = make_replanner(cfg.planner, batch_axis)
     steps = cfg.cycle_steps
 
     def execute(state: env.EnvState, path: Path, since: jax.Array, stop_at_end: jax.Array, belief: ObstacleBelief,
@@ -509,6 +516,9 @@ class Rollout:
         return self.local.lower(keys, scenarios, self._risk_bound(keys, None)).as_text(debug_info=False)
 
 
+EPISODE_AXIS = "episodes"  # the vmapped axis of a group of episodes in lock-step
+
+
 def make_rollout(cfg: ClosedLoopConfig, perceive: Perceive, devices: list | None = None) -> Rollout:
     """The jitted rollout of a batch: groups of ``cfg.group_size`` episodes vmapped, the
     groups one after another; with several ``devices`` (default ``jax.devices()``) the
@@ -518,14 +528,16 @@ def make_rollout(cfg: ClosedLoopConfig, perceive: Perceive, devices: list | None
     (``jaxav.multihost``: ``jax.devices()`` after ``initialize_from_env``) make one global
     mesh: every process passes the whole batch, computes its shards and gets every
     episode back (``multihost.across_processes``)."""
-    episode = make_episode(cfg, perceive)
+    episode = make_episode(cfg, perceive, None if cfg.group_size == 1 else EPISODE_AXIS)
 
     def local(keys: jax.Array, scenarios: Scenario, risk_bound: jax.Array) -> Episodes:
         if cfg.group_size == 1:
             return jax.lax.map(lambda args: episode(*args), (keys, scenarios, risk_bound))
-        grouped = jax.tree.map(lambda x: x.reshape((-1, cfg.group_size) + x.shape[1:]), (keys, scenarios, risk_bound))
-        out = jax.lax.map(lambda args: jax.vmap(episode)(*args), grouped)
-        return jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), out)
+        groups = keys.shape[0] // cfg.group_size  # explicit sizes: a -1 cannot be solved for zero-size leaves
+        grouped = jax.tree.map(lambda x: x.reshape((groups, cfg.group_size) + x.shape[1:]),
+                               (keys, scenarios, risk_bound))
+        out = jax.lax.map(lambda args: jax.vmap(episode, axis_name=EPISODE_AXIS)(*args), grouped)
+        return jax.tree.map(lambda x: x.reshape((groups * cfg.group_size,) + x.shape[2:]), out)
 
     devices = jax.devices() if devices is None else devices
     one_device = jax.jit(local)

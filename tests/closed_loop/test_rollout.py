@@ -72,10 +72,16 @@ def test_surrogate_closed_loop_runs_cc_rrt(scenes, surrogate):
     """CC-RRT (PU-RRT with the surrogate: tests/closed_loop/test_safety.py; CL-RRT:
     configs/eval/tiny.py in tests/test_main.py)."""
     cfg = cl.ClosedLoopConfig(env=ENV, planner=CC_RRT, perception=PerceptionConfig(mode="surrogate"))
-    ep = cl.make_rollout(cfg, make_perceive(cfg.perception, surrogate=surrogate))(*scenes)
+    perceive = make_perceive(cfg.perception, surrogate=surrogate)
+    ep = cl.make_rollout(cfg, perceive)(*scenes)
     check_episodes(ep, cfg)
     summary = M.summarize(ep, CC_RRT.p_safe, ENV.dt)
     assert 0.0 <= summary["succ_3"]["value"] <= summary["succ_2"]["value"] <= summary["succ_1"]["value"] <= 1.0
+    # The two episodes in lock-step (the planner's loops over the episode axis) are the same episodes.
+    together = cl.make_rollout(dataclasses.replace(cfg, group_size=2), perceive)(*scenes)
+    np.testing.assert_array_equal(together.status, ep.status)
+    np.testing.assert_array_equal(together.steps, ep.steps)
+    np.testing.assert_allclose(together.ego, ep.ego, rtol=1e-5, atol=1e-4)
 
 
 @pytest.mark.slow
