@@ -387,6 +387,8 @@ def uncertainty_metrics(
       them) with the absolute residual, the ground truth's BEV distance and its
       occlusion; ``q`` also takes ``center``: ``sqrt(var_lon + var_lat)`` against the
       BEV centre error;
+    - ``spearman/error/{q}/distance``: the absolute residual's own rank correlation with
+      the distance (whether the errors the sigma should follow grow with it at all);
     - ``fp_auroc/{mutual_info|entropy|score}``: AUROC of the mutual information (Eq. 9),
       the predictive entropy (Eq. 8), and as a baseline ``1 - score``, for telling
       false positives from true ones."""
@@ -429,6 +431,8 @@ def uncertainty_metrics(
 
     error = np.concatenate([np.abs(residual), np.hypot(residual[:, 0:1], residual[:, 1:2])], 1)  # [N, 8]
     distance = np.hypot(gt[:, 0], gt[:, 1])
+    for q, name in enumerate(PARAMS + ("center",)):
+        out[f"spearman/error/{name}/distance"] = spearman(error[:, q], distance)
     for k in kinds:
         var = variance[k]
         sigma = np.sqrt(np.concatenate([var, var[:, 0:1] + var[:, 1:2]], 1))  # [N, 8]
@@ -510,8 +514,9 @@ def format_markdown(metrics: dict[str, float]) -> str:
         lines.append(f"| {kind.upper()} @ IoU {threshold} | " + " | ".join(cells) + " |")
     lines += [
         "",
-        "| Parameter | NLL | 1σ coverage (%) | 2σ coverage (%) | ECE | ρ(σ, abs. error) | ρ(σ, distance) | ρ(σ, occlusion) |",
-        "|---|---|---|---|---|---|---|---|",
+        "| Parameter | NLL | 1σ coverage (%) | 2σ coverage (%) | ECE | ρ(σ, abs. error) | ρ(σ, distance) | ρ(σ, occlusion) "
+        "| ρ(abs. error, distance) |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for name in PARAMS + ("center", "all"):
         nll_key = "sum" if name == "all" else name
@@ -521,7 +526,8 @@ def format_markdown(metrics: dict[str, float]) -> str:
             _cell(metrics, f"coverage_1sigma/{mean_key}", 100.0),
             _cell(metrics, f"coverage_2sigma/{mean_key}", 100.0),
             _cell(metrics, f"ece/{mean_key}"),
-        ] + [_cell(metrics, f"spearman/total/{name}/{target}") for target in ("error", "distance", "occlusion")]
+        ] + [_cell(metrics, f"spearman/total/{name}/{target}") for target in ("error", "distance", "occlusion")] + [
+            _cell(metrics, f"spearman/error/{name}/distance")]
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
     lines += ["", "| False vs true detections | AUROC |", "|---|---|"]
     for key, label in (("mutual_info", "mutual information"), ("entropy", "predictive entropy"), ("score", "1 - score")):

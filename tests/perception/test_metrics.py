@@ -298,7 +298,7 @@ def test_evaluate_end_to_end():
     """Calibrated detections whose sigma grows with distance, plus false positives with
     a higher mutual information and a lower score than every true one."""
     rng = np.random.default_rng(6)
-    frames = []
+    frames, centre_errors, distances = [], [], []
     for _ in range(12):
         gt = _cars(6)
         gt[:, 1] = rng.uniform(-10, 10, 6)
@@ -310,6 +310,8 @@ def test_evaluate_end_to_end():
         pred[:, 0] -= c * noise[:, 0] - s * noise[:, 1]
         pred[:, 1] -= s * noise[:, 0] + c * noise[:, 1]
         pred[:, 2:] -= noise[:, 2:]
+        centre_errors.append(np.hypot(noise[:, 0], noise[:, 1]))  # the BEV centre error, in the box frame
+        distances.append(distance)
         phantom = np.array([[5.0, 30.0, -0.8, 4.0, 2.0, 1.5, 0.0], [5.0, -30.0, -0.8, 4.0, 2.0, 1.5, 0.0]])
         det = M.FrameDetections(
             box=_pad(np.concatenate([pred, phantom])),
@@ -342,6 +344,8 @@ def test_evaluate_end_to_end():
     for kind in ("total", "epistemic", "aleatoric"):
         assert out[f"spearman/{kind}/center/distance"] > 0.9
     assert abs(out["spearman/total/lon/occlusion"]) < 0.4
+    want = stats.spearmanr(np.concatenate(centre_errors), np.concatenate(distances)).statistic
+    assert out["spearman/error/center/distance"] == pytest.approx(want, abs=1e-3) and want > 0.2
     assert out["fp_auroc/mutual_info"] == 1.0 and out["fp_auroc/score"] == 1.0
     assert 0.2 < out["fp_auroc/entropy"] < 0.8
     table = M.format_markdown(out)
