@@ -49,6 +49,8 @@ KEY_METRICS = (
     ("nll/sum", "NLL, sum over parameters"),
     ("fp_auroc/mutual_info", "false-positive AUROC, mutual information"),
     ("fp_auroc/entropy", "false-positive AUROC, predictive entropy"),
+    ("mutual_info/mean", "mutual information, mean over all detections"),
+    ("epistemic_share/center", "epistemic share of the centre variance, mean over all detections"),
 )
 
 

@@ -391,11 +391,15 @@ def uncertainty_metrics(
       the distance (whether the errors the sigma should follow grow with it at all);
     - ``fp_auroc/{mutual_info|entropy|score}``: AUROC of the mutual information (Eq. 9),
       the predictive entropy (Eq. 8), and as a baseline ``1 - score``, for telling
-      false positives from true ones."""
+      false positives from true ones;
+    - over every counted detection, true or false (defined on frames without a single
+      true positive too, such as real scans the model misses): ``mutual_info/mean``, and,
+      when the frames have it, ``epistemic_share/center``, the mean share of the epistemic
+      part in the BEV centre's variance, ``(epi_lon + epi_lat) / (total_lon + total_lat)``."""
     s = MATCH_SETTINGS.index(setting)
     kinds = ["total"] + [k for k in ("epistemic", "aleatoric") if all(getattr(f, k) is not None for f in matches)]
     pred, gt, occ, variance = [], [], [], {k: [] for k in kinds}
-    status, mutual_info, entropy, score = [], [], [], []
+    status, mutual_info, entropy, score, share = [], [], [], [], []
     for f in matches:
         tp = true_positive_mask(f, setting)
         counted = tp | (f.matched[s] == FrameMatches.NO_MATCH)
@@ -408,6 +412,8 @@ def uncertainty_metrics(
         mutual_info.append(f.mutual_info[counted])
         entropy.append(f.entropy[counted])
         score.append(f.score[counted])
+        if "epistemic" in kinds:
+            share.append(f.epistemic[counted, :2].sum(-1) / np.maximum(f.total[counted, :2].sum(-1), 1e-12))
     pred, gt, occ = _concat(pred, 7), _concat(gt, 7), _concat(occ)
     variance = {k: _concat(v, 7) for k, v in variance.items()}
     is_tp = _concat(status).astype(bool)
@@ -445,6 +451,9 @@ def uncertainty_metrics(
     out["fp_auroc/mutual_info"] = auroc(_concat(mutual_info), false)
     out["fp_auroc/entropy"] = auroc(_concat(entropy), false)
     out["fp_auroc/score"] = auroc(-_concat(score), false)
+    out["mutual_info/mean"] = float(_mean(_concat(mutual_info)))
+    if share:
+        out["epistemic_share/center"] = float(_mean(_concat(share)))
     return out
 
 

@@ -298,7 +298,7 @@ def test_evaluate_end_to_end():
     """Calibrated detections whose sigma grows with distance, plus false positives with
     a higher mutual information and a lower score than every true one."""
     rng = np.random.default_rng(6)
-    frames, centre_errors, distances = [], [], []
+    frames, centre_errors, distances, infos = [], [], [], []
     for _ in range(12):
         gt = _cars(6)
         gt[:, 1] = rng.uniform(-10, 10, 6)
@@ -313,12 +313,15 @@ def test_evaluate_end_to_end():
         centre_errors.append(np.hypot(noise[:, 0], noise[:, 1]))  # the BEV centre error, in the box frame
         distances.append(distance)
         phantom = np.array([[5.0, 30.0, -0.8, 4.0, 2.0, 1.5, 0.0], [5.0, -30.0, -0.8, 4.0, 2.0, 1.5, 0.0]])
+        score = np.concatenate([rng.uniform(0.6, 1.0, 6), rng.uniform(0.1, 0.5, 2)])
+        entropy = rng.uniform(size=8)
+        infos.append(np.concatenate([rng.uniform(0.0, 0.1, 6), rng.uniform(0.2, 0.3, 2)]))
         det = M.FrameDetections(
             box=_pad(np.concatenate([pred, phantom])),
-            score=_pad(np.concatenate([rng.uniform(0.6, 1.0, 6), rng.uniform(0.1, 0.5, 2)])),
+            score=_pad(score),
             total=_pad(np.concatenate([std**2, np.full((2, 7), 0.01)]), 1.0),
-            entropy=_pad(rng.uniform(size=8)),
-            mutual_info=_pad(np.concatenate([rng.uniform(0.0, 0.1, 6), rng.uniform(0.2, 0.3, 2)])),
+            entropy=_pad(entropy),
+            mutual_info=_pad(infos[-1]),
             valid=np.ones(CAPACITY, bool),
             epistemic=_pad(np.concatenate([0.3 * std**2, np.full((2, 7), 0.003)])),
             aleatoric=_pad(np.concatenate([0.7 * std**2, np.full((2, 7), 0.007)])),
@@ -347,6 +350,8 @@ def test_evaluate_end_to_end():
     want = stats.spearmanr(np.concatenate(centre_errors), np.concatenate(distances)).statistic
     assert out["spearman/error/center/distance"] == pytest.approx(want, abs=1e-3) and want > 0.2
     assert out["fp_auroc/mutual_info"] == 1.0 and out["fp_auroc/score"] == 1.0
+    assert out["mutual_info/mean"] == pytest.approx(np.concatenate(infos).mean())  # true and false ones
+    assert out["epistemic_share/center"] == pytest.approx(0.3)  # 0.3 of every variance is epistemic
     assert 0.2 < out["fp_auroc/entropy"] < 0.8
     table = M.format_markdown(out)
     assert "| BEV @ IoU 0.5 | 100.00 | 100.00 | 100.00 |" in table

@@ -1,12 +1,15 @@
 """Stage 2: canonical coding, RoI pooling and targets against NumPy; the stochastic head."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 from flax import nnx
 
 from jaxav import geometry as G
-from jaxav.config import load_config
+from jaxav.config import ConfigError, load_config
 from jaxav.perception import rcnn
 
 
@@ -119,6 +122,30 @@ def test_head_dropout_passes():
     # The firing fractions of the five head layers.
     assert det.active.shape == (len(rcnn.HEAD_LAYERS),)
     assert np.all((np.asarray(det.active) > 0.0) & (np.asarray(det.active) <= 1.0))
+
+
+def test_refine_feature_dropout_varies_the_refinement_between_passes_only():
+    """``refine_feature_dropout`` drops units of the RoI feature where the refinement
+    branch reads it, with a key of its own: without a key the head is the one without
+    the option (same weights), and with keys the passes' refinement codes spread more
+    while the classification (which never reads that path) is unchanged."""
+    base = load_config("configs/detector/tiny.py").rcnn  # refines from the RoI feature
+    plain = rcnn.RCNN(base, 32, rngs=nnx.Rngs(0))
+    plain.reg_out.kernel[...] = jax.random.normal(jax.random.key(2), plain.reg_out.kernel.shape)
+    dropped = rcnn.RCNN(dataclasses.replace(base, refine_feature_dropout=True), 32, rngs=nnx.Rngs(0))
+    nnx.update(dropped, nnx.state(plain))
+    feat = jax.random.normal(jax.random.key(1), (2, 5, base.global_mlp[-1]))
+    keys = jax.random.split(jax.random.key(4), 8)
+
+    def passes(model):
+        return nnx.jit(lambda m: (m.head(feat, None), jax.vmap(lambda k: m.head(feat, k))(keys)))(model)
+
+    (det_a, out_a), (det_b, out_b) = passes(plain), passes(dropped)
+    np.testing.assert_array_equal(det_a.code, det_b.code)
+    np.testing.assert_array_equal(out_a.cls_logit, out_b.cls_logit)
+    assert float(np.var(np.asarray(out_b.code), 0).mean()) > 1.2 * float(np.var(np.asarray(out_a.code), 0).mean())
+    with pytest.raises(ConfigError, match="refine_feature_dropout"):
+        rcnn.RCNNConfig(refine_feature_dropout=True)
 
 
 def test_firing_fraction_counts_units_positive_for_some_input():
