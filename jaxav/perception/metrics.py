@@ -523,8 +523,8 @@ def format_markdown(metrics: dict[str, float]) -> str:
         lines.append(f"| {kind.upper()} @ IoU {threshold} | " + " | ".join(cells) + " |")
     lines += [
         "",
-        "| Parameter | NLL | 1σ coverage (%) | 2σ coverage (%) | ECE | ρ(σ, abs. error) | ρ(σ, distance) | ρ(σ, occlusion) "
-        "| ρ(abs. error, distance) |",
+        "| Parameter | NLL | 1σ coverage (%) | 2σ coverage (%) | ECE | ρ(σ, abs. error) | ρ(σ, distance) "
+        "| ρ(σ, occlusion) | ρ(abs. error, distance) |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
     for name in PARAMS + ("center", "all"):
