@@ -46,7 +46,9 @@ def test_detector_evaluation_writes_metrics_figure_surrogate_and_kitti_check(mod
     assert (out / "metrics.md").read_text().startswith("| Car AP (R40) |")
     assert (out / "fig6.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     surrogate_results = json.loads((out / "surrogate_metrics.json").read_text())
-    assert all(key in surrogate_results for key, _ in KEY_METRICS)
+    # The surrogate samples a total variance only: no epistemic share.
+    assert all(key in surrogate_results for key, _ in KEY_METRICS if key != "epistemic_share/center")
+    assert "epistemic_share/center" in results and "epistemic_share/center" not in surrogate_results
     assert "| surrogate |" in (out / "surrogate.md").read_text()
     assert json.loads((out / "kitti_metrics.json").read_text())["num_frames"] == 2.0
 
