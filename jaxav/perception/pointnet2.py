@@ -137,7 +137,7 @@ def three_nn(
     among those groups' points only. A point of the three nearest lies in one of the
     three nearest groups (ordered by nearest distance, then index): otherwise three other
     groups each held a nearer point. Three rounds of argmin over all ``[N, M]``
-    distances, which this replaced, are 7-8x slower at 4096 x 1024."""
+    distances, which this replaced, are 6-8x slower at 4096 x 1024."""
     m = known.shape[0]
     known_valid = _all_valid(known, known_valid)
     size = _nn_group_size(m)

@@ -59,7 +59,7 @@ class RCNNConfig:
     refine_from_roi_feature: bool = False
     # Dropout (at dropout_rate, its own key) on the RoI feature where the refinement branch
     # reads it beside the stack: without it that path is deterministic and the passes'
-    # boxes barely differ (epistemic 1% of the box variance, issue 12 item 4). False for
+    # boxes barely differ (epistemic 0.3% of the centre variance, issue 12 item 4). False for
     # models saved before this field.
     refine_feature_dropout: bool = False
     cls_fc: tuple[int, ...] = (256,)
