@@ -50,9 +50,11 @@ def make_batch_planner(cfg: PlannerConfig, slots: int = 1) -> Callable[[jax.Arra
         def write_back(queue, owner, live, where):
             return jax.tree.map(lambda q, x: q.at[jnp.where(where, owner, size)].set(x, mode="drop"), queue, live)
 
-        def refill(carry):
+        def stopped(index, live):
+            return ~still_growing(live) & (index < size)  # [S] slots whose problem stopped
+
+        def refill(carry, done):
             index, owner, live, queue, taken = carry
-            done = ~still_growing(live) & (index < size)  # [S] slots whose problem stopped
             queue = write_back(queue, owner, live, done)
             following = taken + jnp.cumsum(done) - 1  # the queue position each done slot takes
             loaded = done & (following < size)
@@ -65,12 +67,13 @@ def make_batch_planner(cfg: PlannerConfig, slots: int = 1) -> Callable[[jax.Arra
 
         def iteration(carry):
             index, owner, live, queue, taken = carry
-            carry = (index, owner, step(live), queue, taken)
-            any_done = jnp.any(~still_growing(carry[2]) & (index < size))
-            return jax.lax.cond(any_done, refill, lambda c: c, carry)  # most iterations finish no problem
+            live = step(live)
+            done = stopped(index, live)
+            carry = (index, owner, live, queue, taken)
+            return jax.lax.cond(jnp.any(done), lambda c: refill(c, done), lambda c: c, carry)  # mostly no refill
 
-        first = jnp.arange(width)
-        init = refill((first, first, jax.tree.map(lambda q: q[:width], queue), queue, jnp.asarray(width)))
+        first, live = jnp.arange(width), jax.tree.map(lambda q: q[:width], queue)
+        init = refill((first, first, live, queue, jnp.asarray(width)), stopped(first, live))
         _, owner, live, queue, _ = jax.lax.while_loop(lambda c: jnp.any(c[0] < size), iteration, init)
         # A slot left without a problem stepped its last one, stopped, until the batch was
         # done: those idle iterations are in that problem's work counters.
