@@ -78,7 +78,7 @@ def _summary(results: PlanResult) -> dict:
         "mean_waypoints": float(np.mean(results.path.valid.sum(-1))),
         "lane_steps": lane,
         "live_steps": live,
-        "wasted_fraction": 1.0 - live / max(lane, 1),
+        "wasted_fraction": 1.0 - useful_fractions(stats)["lane_steps"],
     }
 
 
