@@ -57,11 +57,11 @@ class RCNNConfig:
     # the fine geometry of a RoI does not survive its dropout: refined boxes equal their
     # proposals (issue 12); the stack's dropout still makes the passes' boxes differ.
     refine_from_roi_feature: bool = False
-    # Dropout (at dropout_rate, its own key) on the RoI feature where the refinement branch
-    # reads it beside the stack: without it that path is deterministic and the passes'
-    # boxes barely differ (epistemic 0.3% of the centre variance, issue 12 item 4). False for
-    # models saved before this field.
-    refine_feature_dropout: bool = False
+    # Dropout rate (its own key) on the RoI feature where the refinement branch reads it
+    # beside the stack: at 0 that path is deterministic and the passes' boxes barely differ
+    # (epistemic 0.3% of the centre variance, issue 12 item 4). 0 for models saved before
+    # this field.
+    refine_feature_dropout: float = 0.0
     cls_fc: tuple[int, ...] = (256,)
     reg_fc: tuple[int, ...] = (256,)
     aleatoric_fc: int = 64  # width of lambda_roi, lambda_pred and the merged layer (Fig. 2)
@@ -85,7 +85,8 @@ class RCNNConfig:
             (len(self.dropout_fc) == 3, "dropout_fc", "the paper's head has three dropout layers (512, 1024, D)"),
             (0.0 <= self.dropout_rate < 1.0, "dropout_rate", "must lie in [0, 1)"),
             (0.0 <= self.head_negative_slope < 1.0, "head_negative_slope", "must lie in [0, 1)"),
-            (self.refine_from_roi_feature or not self.refine_feature_dropout, "refine_feature_dropout",
+            (0.0 <= self.refine_feature_dropout < 1.0, "refine_feature_dropout", "must lie in [0, 1)"),
+            (self.refine_from_roi_feature or self.refine_feature_dropout == 0.0, "refine_feature_dropout",
              "needs refine_from_roi_feature (the refinement branch reads no RoI feature without it)"),
         ])
 
@@ -320,8 +321,9 @@ class RCNN(nnx.Module):
                 x = dropout(x, keys[i], cfg.dropout_rate)
         cls_features = self.cls_hidden(x)
         refine_feature = roi_feature
-        if cfg.refine_feature_dropout and key is not None:  # a key of its own: the stack's masks stay as they were
-            refine_feature = dropout(roi_feature, jax.random.fold_in(key, len(self.dropout_fc)), cfg.dropout_rate)
+        if cfg.refine_feature_dropout > 0.0 and key is not None:  # a key of its own: the stack's masks stay
+            refine_feature = dropout(roi_feature, jax.random.fold_in(key, len(self.dropout_fc)),
+                                     cfg.refine_feature_dropout)
         reg_features = self.reg_hidden(jnp.concatenate([x, refine_feature], -1) if cfg.refine_from_roi_feature else x)
         lam = jnp.concatenate(
             [jax.nn.relu(self.lambda_roi(roi_feature)), jax.nn.relu(self.lambda_pred(reg_features))], -1

@@ -125,14 +125,14 @@ def test_head_dropout_passes():
 
 
 def test_refine_feature_dropout_varies_the_refinement_between_passes_only():
-    """``refine_feature_dropout`` drops units of the RoI feature where the refinement
+    """``refine_feature_dropout`` (a rate) drops units of the RoI feature where the refinement
     branch reads it, with a key of its own: without a key the head is the one without
     the option (same weights), and with keys the passes' refinement codes spread more
     while the classification (which never reads that path) is unchanged."""
     base = load_config("configs/detector/tiny.py").rcnn  # refines from the RoI feature
     plain = rcnn.RCNN(base, 32, rngs=nnx.Rngs(0))
     plain.reg_out.kernel[...] = jax.random.normal(jax.random.key(2), plain.reg_out.kernel.shape)
-    dropped = rcnn.RCNN(dataclasses.replace(base, refine_feature_dropout=True), 32, rngs=nnx.Rngs(0))
+    dropped = rcnn.RCNN(dataclasses.replace(base, refine_feature_dropout=0.3), 32, rngs=nnx.Rngs(0))
     nnx.update(dropped, nnx.state(plain))
     feat = jax.random.normal(jax.random.key(1), (2, 5, base.global_mlp[-1]))
     keys = jax.random.split(jax.random.key(4), 8)
@@ -145,7 +145,9 @@ def test_refine_feature_dropout_varies_the_refinement_between_passes_only():
     np.testing.assert_array_equal(out_a.cls_logit, out_b.cls_logit)
     assert float(np.var(np.asarray(out_b.code), 0).mean()) > 1.2 * float(np.var(np.asarray(out_a.code), 0).mean())
     with pytest.raises(ConfigError, match="refine_feature_dropout"):
-        rcnn.RCNNConfig(refine_feature_dropout=True)
+        rcnn.RCNNConfig(refine_feature_dropout=0.3)
+    with pytest.raises(ConfigError, match="refine_feature_dropout"):
+        dataclasses.replace(base, refine_feature_dropout=1.0)
 
 
 def test_firing_fraction_counts_units_positive_for_some_input():
