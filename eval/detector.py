@@ -9,8 +9,10 @@ writes to ``--out``:
   also printed;
 - ``fig6.png``: Fig. 6 of the paper, the true positives' predicted std of location,
   width and length (total, epistemic, aleatoric) against distance and azimuth;
-- unless ``--no-surrogate``: the perception surrogate fitted to these frames, saved as
-  ``MODEL/surrogate.npz``, and its fidelity: a surrogate fitted to the first half of
+- unless ``--no-surrogate``: the perception surrogate fitted to these frames,
+  ``surrogate.npz`` (with ``--install-surrogate`` also written beside the model,
+  ``MODEL/surrogate.npz``, where the closed loop's surrogate mode loads it; without it
+  the model directory is left as it was), and its fidelity: a surrogate fitted to the first half of
   the frames is sampled on the ground truth of the second half, ``surrogate_metrics.json``
   (the same metrics) and ``surrogate.md`` (detector and surrogate on that second half,
   side by side, also printed);
@@ -75,7 +77,12 @@ def main(argv: list[str] | None = None) -> int:
                              "config (e.g. 81.4: a front-half model scored under the KITTI camera-view protocol)")
     parser.add_argument("--seed", type=int, default=0, help="dropout keys, point sampling, surrogate samples")
     parser.add_argument("--no-surrogate", action="store_true", help="do not fit, save and score the surrogate")
+    parser.add_argument("--install-surrogate", action="store_true",
+                        help="also write the fitted surrogate beside the model (MODEL/surrogate.npz), replacing the one "
+                             "there")
     args = parser.parse_args(argv)
+    if args.install_surrogate and args.no_surrogate:
+        parser.error("--install-surrogate needs the surrogate that --no-surrogate leaves out")
     if args.frames <= 0 or (args.samples is not None and args.samples <= 0):
         parser.error(f"--frames {args.frames} and --samples {args.samples} must be positive")
     for name, degrees in (("--kitti-fov", args.kitti_fov), ("--field-of-view", args.field_of_view)):
@@ -125,7 +132,9 @@ def main(argv: list[str] | None = None) -> int:
         hidden = [scoring.hidden_vehicles(val, i, data_cfg) for i in range(len(source))] if simulated else None
         bev = scoring.bev_range(data_cfg)
         surrogate = surrogate_lib.fit(matches, bev, hidden, seed=args.seed)
-        path = surrogate_lib.save(model_dir / surrogate_lib.FILE_NAME, surrogate)
+        path = surrogate_lib.save(out / surrogate_lib.FILE_NAME, surrogate)
+        if args.install_surrogate:
+            print(f"Surrogate installed: {surrogate_lib.save(model_dir / surrogate_lib.FILE_NAME, surrogate)}")
         # Fidelity on frames the surrogate was not fitted to: fit on the first half, score on the second.
         half = len(matches) // 2
         first = surrogate_lib.fit(matches[:half], bev, hidden[:half] if hidden else None, seed=args.seed)

@@ -1,5 +1,5 @@
 """``python -m eval detector`` end to end on a randomly initialised tiny detector: the
-metrics, Fig. 6, the surrogate beside the model and its fidelity, the KITTI check on
+metrics, Fig. 6, the surrogate (beside the model only when asked) and its fidelity, the KITTI check on
 two generated KITTI-layout frames; and one-line errors for a bad model path."""
 
 import json
@@ -52,8 +52,17 @@ def test_detector_evaluation_writes_metrics_figure_surrogate_and_kitti_check(mod
     assert "| surrogate |" in (out / "surrogate.md").read_text()
     assert json.loads((out / "kitti_metrics.json").read_text())["num_frames"] == 2.0
 
-    fitted = surrogate.load(model_dir / "surrogate.npz")
+    fitted = surrogate.load(out / "surrogate.npz")
     assert fitted.features.shape[1] == 3 and fitted.features.shape[0] >= 1
+    assert not (model_dir / "surrogate.npz").exists()  # a shipped model's directory is left as it was
+
+    # Asked to, it installs the surrogate beside the model (what the closed loop's surrogate mode loads).
+    argv = ["detector", "--model", str(model_dir), "--frames", "4", "--out", str(tmp_path / "again"),
+            "--kitti", str(tmp_path / "none"), "--install-surrogate"]
+    assert main(argv) == 0
+    assert f"Surrogate installed: {model_dir / 'surrogate.npz'}" in capsys.readouterr().out
+    installed = surrogate.load(model_dir / "surrogate.npz")
+    assert installed.features.shape == fitted.features.shape
 
 
 def test_detector_evaluation_rejects_a_bad_model_path_with_a_usage_error(tmp_path, capsys):
@@ -62,6 +71,13 @@ def test_detector_evaluation_rejects_a_bad_model_path_with_a_usage_error(tmp_pat
         main(["detector", "--model", str(missing)])
     assert exit_info.value.code == 2
     assert f"{missing}: no such model directory" in capsys.readouterr().err
+
+
+def test_detector_evaluation_rejects_installing_a_surrogate_it_does_not_fit(tmp_path, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        main(["detector", "--model", str(tmp_path), "--no-surrogate", "--install-surrogate"])
+    assert exit_info.value.code == 2
+    assert "--install-surrogate needs the surrogate" in capsys.readouterr().err
 
 
 def test_detector_evaluation_rejects_a_view_beyond_360_degrees(tmp_path, capsys):
