@@ -15,8 +15,8 @@ frames of their own validation split.
   sample would move boxes and scores. Run ``python tests/perception/test_shipped_detector.py
   --write`` only at an implementation you trust, and say so in the commit.
 
-Every test predicts the same batch with the same key (``match_source``'s first batch), and
-the two models share their architecture, so ``predict`` compiles once."""
+Every test predicts the same batch with the same key (``match_source``'s first batch), so
+``predict`` compiles once per model configuration."""
 
 import pathlib
 import sys
