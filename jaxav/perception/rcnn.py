@@ -306,9 +306,9 @@ class RCNN(nnx.Module):
         """One pass of the stochastic head on RoI features ``[..., F]``: FC 512 / 1024 / D,
         each with LayerNorm (``head_norm``), a leaky ReLU and dropout (key ``None``: no
         dropout), then the classification and refinement branches (the latter also on the
-        RoI feature with ``refine_from_roi_feature``); the log-variance merges the branch
-        on the RoI feature (lambda_roi) and the one on the refinement features
-        (lambda_pred) (Fig. 2) and is clamped to ``log_var_range``."""
+        RoI feature with ``refine_from_roi_feature``, dropped at ``refine_feature_dropout``);
+        the log-variance merges the branch on the RoI feature (lambda_roi) and the one on the
+        refinement features (lambda_pred) (Fig. 2) and is clamped to ``log_var_range``."""
         cfg = self.cfg
         keys = None if key is None else jax.random.split(key, len(self.dropout_fc))
         x, active = roi_feature, []
