@@ -12,10 +12,10 @@ writes to ``--out``:
 - unless ``--no-surrogate``: the perception surrogate fitted to these frames,
   ``surrogate.npz`` (with ``--install-surrogate`` also written beside the model,
   ``MODEL/surrogate.npz``, where the closed loop's surrogate mode loads it; without it
-  the model directory is left as it was), and its fidelity: a surrogate fitted to the first half of
-  the frames is sampled on the ground truth of the second half, ``surrogate_metrics.json``
-  (the same metrics) and ``surrogate.md`` (detector and surrogate on that second half,
-  side by side, also printed);
+  the model directory is left as it was), and its fidelity: a surrogate fitted to the
+  first half of the frames is sampled on the ground truth of the second half,
+  ``surrogate_metrics.json`` (the same metrics) and ``surrogate.md`` (detector and
+  surrogate on that second half, side by side, also printed);
 - when ``--kitti DIR`` holds KITTI-layout frames (``training/{velodyne,label_2,calib}``):
   ``kitti_metrics.json``, the same metrics on every frame there, points and labels
   cropped to the camera's field of view (``--kitti-fov``; KITTI labels cars only there)
@@ -78,8 +78,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=0, help="dropout keys, point sampling, surrogate samples")
     parser.add_argument("--no-surrogate", action="store_true", help="do not fit, save and score the surrogate")
     parser.add_argument("--install-surrogate", action="store_true",
-                        help="also write the fitted surrogate beside the model (MODEL/surrogate.npz), replacing the one "
-                             "there")
+                        help="also write the fitted surrogate beside the model (MODEL/surrogate.npz), replacing "
+                             "the one there")
     args = parser.parse_args(argv)
     if args.install_surrogate and args.no_surrogate:
         parser.error("--install-surrogate needs the surrogate that --no-surrogate leaves out")

@@ -4,8 +4,8 @@ run's) with dropout at rate 0.5 on the RoI feature where the refinement branch r
 (``RCNNConfig.refine_feature_dropout``, issue 12 item 4: an epistemic part of the box
 variance that is not ~1%), 4.5 + 2.25 epochs of the two stage-2 phases (1800 + 900 steps
 of four frames, 1.5 times the stage-2 schedule of the full run), 64 minutes on the
-2-core CPU (sharing it with other work part of the time). Its model card has the figures
-and the runs at other rates (README, "The KITTI-protocol detector")."""
+2-core CPU (sharing it with other work part of the time). Its figures are in the model
+card; the runs at other rates and schedules in the README ("The KITTI-protocol detector")."""
 
 import dataclasses
 import pathlib
