@@ -92,7 +92,7 @@ def detector_loss(
     rcnn_cls = _masked_mean(binary_cross_entropy(head.cls_logit, roi.cls), roi.valid)
     reg_mask = roi.reg_mask & pooled.nonempty
     rcnn_reg = _masked_mean(jnp.sum(smooth_l1(head.code - roi.code), -1), reg_mask)
-    local = rcnn_lib.decode_roi_local(jax.lax.stop_gradient(head.code), roi.rois)
+    local = rcnn_lib.decode_roi_local(jax.lax.stop_gradient(head.code), roi.rois, cfg.rcnn.size_anchor)
     error = local - roi.local_box  # in the RoI's frame
     # Centre errors along the refined box's own axes: the frame of the box-variance
     # convention (jaxav.perception.uncertainty), in which the epistemic part is expressed.

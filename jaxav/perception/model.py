@@ -80,7 +80,7 @@ def stage2_passes(
     pooled = rcnn_lib.pool(model.cfg.rcnn, points[..., :3], seg, prop.features, valid, prop.rois)
     roi_feature = model.rcnn.encode(pooled)
     out = jax.vmap(lambda k: model.rcnn.head(roi_feature, k))(jax.random.split(key, num_samples))
-    boxes = rcnn_lib.roi_local_to_lidar(rcnn_lib.decode_roi_local(out.code, prop.rois), prop.rois)
+    boxes = rcnn_lib.roi_local_to_lidar(rcnn_lib.decode_roi_local(out.code, prop.rois, model.cfg.rcnn.size_anchor), prop.rois)
     return pooled, prop.rois, prop.roi_valid, boxes, out.log_var, jax.nn.sigmoid(out.cls_logit)
 
 

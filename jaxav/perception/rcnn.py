@@ -9,9 +9,14 @@ LayerNorm normalises each RoI on its own).
 
 Box refinement is coded in the canonical frame of each RoI (origin at its centre, x
 along its heading), with the RoI as the anchor (``d_r = sqrt(l_r^2 + w_r^2)``):
-``[x_c / d_r, y_c / d_r, z_c / h_r, log(l / l_r), log(w / w_r), log(h / h_r), yaw_c]``,
+``[x_c / d_r, y_c / d_r, z_c / h_r, log(l / l_a), log(w / w_a), log(h / h_a), yaw_c]``,
 where the heading residual ``yaw_c`` is folded into [-pi/2, pi/2) (a box and its
-180-degree turn share a footprint). The aleatoric branch predicts log-variances of the
+180-degree turn share a footprint) and the size anchor ``(l_a, w_a, h_a)`` is the RoI's
+own size, or a constant mean size (``RCNNConfig.size_anchor``; PointRCNN's stage 2
+regresses sizes against the mean size). The head sees the pooled points in the RoI's
+frame but not the RoI's size, so against the RoI's size a size target mixes the car's
+size with the proposal's size error, which the head cannot see; against a constant it
+is the car's alone. The aleatoric branch predicts log-variances of the
 metric box ``[x_c, y_c, z_c, l, w, h, yaw_c]`` in that frame (Eq. 11), i.e. centre
 variances along the box's own axes, the convention of ``uncertainty.py``.
 """
@@ -62,6 +67,11 @@ class RCNNConfig:
     # (epistemic 0.3% of the centre variance, issue 12 item 4). 0 for models saved before
     # this field.
     refine_feature_dropout: float = 0.0
+    # The size anchor of the box code, (l, w, h) m: None, the RoI's own size (models saved
+    # before this field), or a constant, the mean car size in configs/detector/*. Against
+    # the RoI's size the targets of the jittered ground-truth RoIs are their jitter, which
+    # the head cannot see: it learns to shrink every size toward its RoI's (issue 12).
+    size_anchor: tuple[float, float, float] | None = None
     cls_fc: tuple[int, ...] = (256,)
     reg_fc: tuple[int, ...] = (256,)
     aleatoric_fc: int = 64  # width of lambda_roi, lambda_pred and the merged layer (Fig. 2)
@@ -88,6 +98,8 @@ class RCNNConfig:
             (0.0 <= self.refine_feature_dropout < 1.0, "refine_feature_dropout", "must lie in [0, 1)"),
             (self.refine_from_roi_feature or self.refine_feature_dropout == 0.0, "refine_feature_dropout",
              "needs refine_from_roi_feature (the refinement branch reads no RoI feature without it)"),
+            (self.size_anchor is None or (len(self.size_anchor) == 3 and min(self.size_anchor) > 0.0), "size_anchor",
+             "must be None (the RoI's size) or three positive lengths (l, w, h)"),
         ])
 
 
@@ -145,23 +157,35 @@ def boxes_to_roi_frame(boxes: jax.Array, rois: jax.Array) -> jax.Array:
     return jnp.concatenate([xy, z, boxes[..., 3:6], fold_heading(boxes[..., 6:7] - rois[..., 6:7])], -1)
 
 
-def encode_roi_boxes(local: jax.Array, rois: jax.Array) -> jax.Array:
-    """Canonical codes ``[..., 7]`` of boxes given in the RoI frame ``[..., 7]``; sizes
-    are floored at 1 mm so that the zero padding of unused slots stays finite."""
+def _size_anchor(rois: jax.Array, size_anchor: tuple[float, float, float] | None) -> jax.Array:
+    """The size anchor ``[..., 3]`` of the codes of ``rois [..., 7]`` (module docstring)."""
+    return rois[..., 3:6] if size_anchor is None else jnp.broadcast_to(jnp.asarray(size_anchor), rois[..., 3:6].shape)
+
+
+def encode_roi_boxes(
+    local: jax.Array, rois: jax.Array, size_anchor: tuple[float, float, float] | None = None
+) -> jax.Array:
+    """Canonical codes ``[..., 7]`` of boxes given in the RoI frame ``[..., 7]``, sizes
+    against ``size_anchor`` (None: the RoI's size); sizes are floored at 1 mm so that
+    the zero padding of unused slots stays finite."""
     size = jnp.maximum(rois[..., 3:6], 1e-3)
     diag = jnp.sqrt(size[..., 0:1] ** 2 + size[..., 1:2] ** 2)
-    log_size = jnp.log(jnp.maximum(local[..., 3:6], 1e-3) / size)
+    anchor = jnp.maximum(_size_anchor(rois, size_anchor), 1e-3)
+    log_size = jnp.log(jnp.maximum(local[..., 3:6], 1e-3) / anchor)
     return jnp.concatenate([local[..., :2] / diag, local[..., 2:3] / size[..., 2:3], log_size, local[..., 6:7]], -1)
 
 
-def decode_roi_local(codes: jax.Array, rois: jax.Array) -> jax.Array:
-    """Boxes in the RoI frame ``[..., 7]`` (metric) from canonical codes ``[..., 7]``."""
+def decode_roi_local(
+    codes: jax.Array, rois: jax.Array, size_anchor: tuple[float, float, float] | None = None
+) -> jax.Array:
+    """Boxes in the RoI frame ``[..., 7]`` (metric) from canonical codes ``[..., 7]``
+    (sizes against ``size_anchor``, as ``encode_roi_boxes``)."""
     diag = jnp.sqrt(rois[..., 3:4] ** 2 + rois[..., 4:5] ** 2)
     return jnp.concatenate(
         [
             codes[..., :2] * diag,
             codes[..., 2:3] * rois[..., 5:6],
-            jnp.exp(jnp.clip(codes[..., 3:6], -5.0, 5.0)) * rois[..., 3:6],
+            jnp.exp(jnp.clip(codes[..., 3:6], -5.0, 5.0)) * _size_anchor(rois, size_anchor),
             codes[..., 6:7],
         ],
         -1,
@@ -243,7 +267,7 @@ def roi_targets(
         iou=iou_s,
         cls=jnp.clip(soft, 0.0, 1.0),
         reg_mask=valid_s & (iou_s >= cfg.reg_fg_threshold),
-        code=encode_roi_boxes(local, rois_s),
+        code=encode_roi_boxes(local, rois_s, cfg.size_anchor),
         local_box=local,
     )
 
@@ -278,7 +302,7 @@ class RCNN(nnx.Module):
         self.cls_out = nnx.Linear(cfg.cls_fc[-1], 1, rngs=rngs)
         reg_in = fc[-1] + (cfg.global_mlp[-1] if cfg.refine_from_roi_feature else 0)
         self.reg_hidden = SharedMLP((reg_in, *cfg.reg_fc), **branch)
-        # Zero-initialised: an untrained head returns the RoI itself, and the first updates,
+        # Zero-initialised: an untrained head returns the RoI itself (with the anchor size), and the first updates,
         # which otherwise chase large random codes, do not switch the branch's units off.
         zeros = nnx.initializers.zeros
         self.reg_out = nnx.Linear(cfg.reg_fc[-1], ROI_CODE_SIZE, kernel_init=zeros, bias_init=zeros, rngs=rngs)

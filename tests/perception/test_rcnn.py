@@ -42,6 +42,14 @@ def test_roi_frame_and_code_round_trip():
     np.testing.assert_allclose(rcnn.fold_heading(jnp.asarray(back[:, 6] - boxes[:, 6])), 0.0, atol=1e-5)
     np.testing.assert_allclose(G.bev_iou(jnp.asarray(back), jnp.asarray(boxes)), 1.0, atol=1e-4)
 
+    # Against a constant size anchor the size codes are the box's alone, whatever its RoI's size.
+    anchor = (3.9, 1.6, 1.56)
+    code = rcnn.encode_roi_boxes(local, jnp.asarray(rois), anchor)
+    np.testing.assert_allclose(code[:, 3:6], np.log(boxes[:, 3:6] / np.asarray(anchor)), rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(code[:, :3], rcnn.encode_roi_boxes(local, jnp.asarray(rois))[:, :3], rtol=1e-6)
+    back = np.asarray(rcnn.decode_roi_local(code, jnp.asarray(rois), anchor))
+    np.testing.assert_allclose(back, np.asarray(local), rtol=1e-4, atol=1e-4)
+
 
 def test_pool_points_against_numpy():
     rng = np.random.default_rng(1)
@@ -148,6 +156,13 @@ def test_refine_feature_dropout_varies_the_refinement_between_passes_only():
         rcnn.RCNNConfig(refine_feature_dropout=0.3)
     with pytest.raises(ConfigError, match="refine_feature_dropout"):
         dataclasses.replace(base, refine_feature_dropout=1.0)
+
+
+def test_size_anchor_is_none_or_three_positive_lengths():
+    assert rcnn.RCNNConfig(size_anchor=(3.9, 1.6, 1.56)).size_anchor == (3.9, 1.6, 1.56)
+    for bad in ((3.9, 1.6), (3.9, 0.0, 1.56)):
+        with pytest.raises(ConfigError, match="size_anchor"):
+            rcnn.RCNNConfig(size_anchor=bad)
 
 
 def test_firing_fraction_counts_units_positive_for_some_input():
