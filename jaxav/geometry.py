@@ -151,15 +151,25 @@ def _clip_by_edge(
     nx = jnp.where(last, px[0], jnp.roll(px, -1, 0))  # [8, ...] next vertex, wrapping
     ny = jnp.where(last, py[0], jnp.roll(py, -1, 0))
     ex, ey = p1[0] - p0[0], p1[1] - p0[1]
-    d = ex * (py - p0[1]) - ey * (px - p0[0])  # [8, ...] >= 0 inside
-    d_next = ex * (ny - p0[1]) - ey * (nx - p0[0])
-    inside, inside_next = d >= 0, d_next >= 0
-    t = d / jnp.where(inside == inside_next, 1.0, d - d_next)
+    # [8, ...] the side of each vertex, >= 0 inside. Within rounding of the line it is 0: XLA
+    # may compute it once per use, contracting the products into an FMA in some uses and not
+    # in others (seen at its lowest optimisation level), and a vertex on a collinear edge was
+    # then outside as a vertex but inside as the end of an edge: dropped, not replaced.
+    term_y, term_x = ex * (py - p0[1]), ey * (px - p0[0])
+    d = term_y - term_x
+    d = jnp.where(jnp.abs(d) <= 1e-6 * (jnp.abs(term_y) + jnp.abs(term_x)), 0.0, d)
+    d_next = jnp.where(last, d[0], jnp.roll(d, -1, 0))
+    inside = d >= 0
+    # An edge adds its intersection only where it crosses the line strictly: a vertex on the
+    # line is kept as itself, so touching or collinear edges add no duplicate vertices that
+    # could overflow the 8 slots.
+    crossing = ((d > 0) & (d_next < 0)) | ((d < 0) & (d_next > 0))
+    t = d / jnp.where(crossing, d - d_next, 1.0)
     rest = px.shape[1:]
     cand_x = jnp.stack([px, px + t * (nx - px)], 1).reshape((2 * _MAX_VERTICES,) + rest)  # [16, ...]
     cand_y = jnp.stack([py, py + t * (ny - py)], 1).reshape((2 * _MAX_VERTICES,) + rest)
     used = slot < count
-    keep = jnp.stack([used & inside, used & (inside != inside_next)], 1).reshape((2 * _MAX_VERTICES,) + rest)
+    keep = jnp.stack([used & inside, used & crossing], 1).reshape((2 * _MAX_VERTICES,) + rest)
     kept_so_far = jnp.cumsum(keep, 0)  # [16, ...]
     source = jnp.sum(kept_so_far[None] <= slot[:, None], 1)  # [8, ...] candidate of each output slot
     source = jnp.minimum(source, 2 * _MAX_VERTICES - 1)

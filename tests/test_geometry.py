@@ -57,6 +57,35 @@ def test_iou_special_cases_against_shapely(pair):
     np.testing.assert_allclose(G.iou_3d(jnp.asarray(a), jnp.asarray(b)), iou3, atol=2e-5)
 
 
+def _edge_sharing_pairs() -> tuple[np.ndarray, np.ndarray]:
+    """Pairs of boxes whose edges are collinear or whose corners lie on each other's edges
+    (cars in one lane, a box nested in another with the same width, the same footprint
+    turned by 90 degrees), at headings where the rounding differs."""
+    a_rows, b_rows = [], []
+    for yaw in (0.0, 0.3, 1.0, np.pi / 2):
+        a = np.array([18.0, 0.0, -0.8, 4.0, 2.0, 1.5, yaw])
+        heading, left = np.array([np.cos(yaw), np.sin(yaw)]), np.array([-np.sin(yaw), np.cos(yaw)])
+        for along in (0.0, 1.0, 2.8, 4.0):
+            for lateral in (0.0, 1.0, 2.0):
+                b = a.copy()
+                b[:2] += along * heading + lateral * left
+                a_rows.append(a), b_rows.append(b)
+        a_rows += [a, a]
+        b_rows += [np.r_[a[:3], 2.0, 2.0, 1.5, yaw], np.r_[a[:3], 2.0, 4.0, 1.5, yaw + np.pi / 2]]
+    return np.asarray(a_rows, np.float32), np.asarray(b_rows, np.float32)
+
+
+def test_jitted_iou_of_boxes_sharing_edges_against_shapely():
+    # Jitted, as the detector runs it: XLA may compute a vertex's side of a clipping line
+    # differently in each of its uses there; a vertex on a shared edge was then lost
+    # (a nested box's IoU 0.35 instead of 1 at the suite's optimisation level).
+    a, b = _edge_sharing_pairs()
+    oracle = np.array([_shapely_ious(x, y) for x, y in zip(a, b)])
+    np.testing.assert_allclose(jax.jit(G.bev_iou)(a, b), oracle[:, 0], atol=2e-5)
+    np.testing.assert_allclose(jax.jit(G.bev_iou)(b, a), oracle[:, 0], atol=2e-5)
+    np.testing.assert_allclose(jax.jit(G.iou_3d)(a, b), oracle[:, 1], atol=2e-5)
+
+
 def test_square_rotated_45_degrees_gives_the_octagon():
     a = jnp.array([0.0, 0, 0, 2, 2, 1, 0])
     b = a.at[6].set(np.pi / 4)
