@@ -20,7 +20,10 @@ writes to ``--out``:
   ``kitti_metrics.json``, the same metrics on every frame there, points and labels
   cropped to the camera's field of view (``--kitti-fov``; KITTI labels cars only there)
   (a sanity check on real data; Vans count as background there, since the pipeline
-  keeps Car labels only).
+  keeps Car labels only), and ``kitti_cars.json`` / ``kitti_cars.md`` (also printed):
+  every labelled car of those frames, its distance, whether it was detected at BEV IoU
+  0.5 and with what overlap and score (or the nearest miss), and how many of the cars
+  within ``--kitti-within`` m were found (issue 12's real-frame goal: all within 40 m).
 """
 
 from __future__ import annotations
@@ -72,6 +75,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--kitti-fov", type=float, default=dataset.KITTI_CAMERA_FOV,
                         help="degrees of the camera view the KITTI frames are cropped to (0: no crop): KITTI labels "
                              "cars only there")
+    parser.add_argument("--kitti-within", type=float, default=40.0,
+                        help="m: the KITTI cars table counts how many cars this close were detected")
     parser.add_argument("--field-of-view", type=float, default=None,
                         help="degrees the simulated val frames are cropped to instead of the model's own data "
                              "config (e.g. 81.4: a front-half model scored under the KITTI camera-view protocol)")
@@ -168,6 +173,12 @@ def main(argv: list[str] | None = None) -> int:
         view = f"cropped to the camera's {args.kitti_fov:g} degrees" if args.kitti_fov else "not cropped"
         print(f"KITTI {kitti_root}: {len(real)} frames, {view} (KITTI labels cars only in the camera view)\n")
         print(scoring.comparison_markdown({"KITTI": kitti_results}, KEY_METRICS))
+        setting = metrics.UNCERTAINTY_SETTING
+        outcomes = scoring.object_outcomes(kitti_matches, [real.frame(i).frame_id for i in range(len(real))], setting)
+        _write_json(out / "kitti_cars.json", {"cars": [dataclasses.asdict(o) for o in outcomes]})
+        cars = scoring.outcomes_markdown(outcomes, setting, args.kitti_within)
+        files.atomic_write(out / "kitti_cars.md", cars.encode())
+        print(f"\nEvery labelled car of the KITTI frames:\n\n{cars}")
     else:
         print(f"KITTI check skipped: no directory {kitti_root}")
     return 0

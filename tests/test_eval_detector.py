@@ -6,12 +6,13 @@ import json
 import pathlib
 
 import jax
+import numpy as np
 import pytest
 
 from eval.__main__ import main
 from eval.detector import KEY_METRICS
 from jaxav import checkpoint
-from jaxav.data import generate
+from jaxav.data import dataset, generate
 from jaxav.perception import surrogate
 from jaxav.perception.model import init_model
 from train import config as train_config
@@ -51,6 +52,13 @@ def test_detector_evaluation_writes_metrics_figure_surrogate_and_kitti_check(mod
     assert "epistemic_share/center" in results and "epistemic_share/center" not in surrogate_results
     assert "| surrogate |" in (out / "surrogate.md").read_text()
     assert json.loads((out / "kitti_metrics.json").read_text())["num_frames"] == 2.0
+    # Every labelled car of the KITTI-layout frames, one row each, and the count within 40 m.
+    cars = json.loads((out / "kitti_cars.json").read_text())["cars"]
+    labelled = sum(int(np.sum(f.names == "Car")) for f in map(dataset.kitti_source(kitti_dir, "all").frame, range(2)))
+    assert 0 < len(cars) <= labelled and {c["frame_id"] for c in cars} <= {0, 1}
+    assert all(set(c) == {"frame_id", "distance", "difficulty", "detected", "iou", "score"} for c in cars)
+    assert (out / "kitti_cars.md").read_text().splitlines()[-1].startswith("Cars within 40 m detected: ")
+    assert "Every labelled car of the KITTI frames:" in printed
 
     fitted = surrogate.load(out / "surrogate.npz")
     assert fitted.features.shape[1] == 3 and fitted.features.shape[0] >= 1

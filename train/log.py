@@ -24,12 +24,17 @@ TENSORBOARD_DIR = "tensorboard"
 
 
 def _json_value(x: Any) -> Any:
-    """Floats as JSON allows them: NaN and infinities become null."""
+    """Floats as JSON allows them, in nested lists and dicts too: NaN and infinities
+    become null."""
+    if isinstance(x, dict):
+        return {k: _json_value(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_json_value(v) for v in x]
     return None if isinstance(x, float) and not math.isfinite(x) else x
 
 
 def to_json(record: dict[str, Any], indent: int | None = None) -> str:
-    """Strict JSON of a flat record (one line unless ``indent``)."""
+    """Strict JSON of a record (one line unless ``indent``)."""
     return json.dumps({k: _json_value(v) for k, v in record.items()}, indent=indent)
 
 

@@ -170,7 +170,7 @@ def ground_truth_from_labels(labels: VehicleLabels, rules: LidarDifficulty = Lid
 
 
 @jax.jit
-def _iou_matrices(det_boxes: jax.Array, gt_boxes: jax.Array) -> dict[str, jax.Array]:
+def iou_matrices(det_boxes: jax.Array, gt_boxes: jax.Array) -> dict[str, jax.Array]:
     """Pairwise ``[D, G]`` rotated 3D and BEV IoUs of ``[D, 7]`` and ``[G, 7]`` boxes."""
     return {"3d": geometry.iou_3d_matrix(det_boxes, gt_boxes), "bev": geometry.bev_iou_matrix(det_boxes, gt_boxes)}
 
@@ -204,7 +204,7 @@ def match_frame(detections: FrameDetections, ground_truth: FrameGroundTruth) -> 
     detections and ground truths as host arrays."""
     det, gt = jax.tree.map(np.asarray, detections), jax.tree.map(np.asarray, ground_truth)
     dv, gv = det.valid.astype(bool), gt.valid.astype(bool)
-    ious = jax.tree.map(np.asarray, _iou_matrices(det.box.astype(np.float32), gt.boxes.astype(np.float32)))
+    ious = jax.tree.map(np.asarray, iou_matrices(det.box.astype(np.float32), gt.boxes.astype(np.float32)))
     score = det.score[dv].astype(np.float64)
     matched = np.stack([greedy_match(ious[kind][dv][:, gv], score, thr) for kind, thr in MATCH_SETTINGS])
 

@@ -13,6 +13,9 @@ truth: the one code path of the training evaluation (``train.validation``) and o
   same way, so the surrogate is scored with the detector's metrics.
 - ``uncertainty_profiles``: the predicted sigmas of the true positives against distance
   and azimuth (Fig. 6 of the paper; drawn by ``jaxav.perception.figures.plot_uncertainty_profiles``).
+- ``object_outcomes`` / ``outcomes_markdown``: what became of each ground-truth car (found,
+  at what overlap and score, or the nearest miss), for frames few enough to read one by
+  one, such as the real KITTI frames of the sanity check.
 """
 
 from __future__ import annotations
@@ -176,6 +179,67 @@ def uncertainty_profiles(
     return UncertaintyProfiles(
         distance=np.hypot(gt[:, 0], gt[:, 1]), azimuth=np.degrees(np.arctan2(gt[:, 1], gt[:, 0])), sigma=sigma
     )
+
+
+@dataclasses.dataclass(frozen=True)
+class ObjectOutcome:
+    """One ground-truth car of a matched frame and the detection that found it, or came
+    closest to it."""
+
+    frame_id: int
+    distance: float  # m, BEV distance from the sensor
+    difficulty: str  # metrics.LEVELS entry, or "ignored"
+    detected: bool  # a detection is matched to it (greedy, as the AP) under the setting
+    iou: float  # the setting's IoU with that detection; when none, the largest of any detection (0: none overlaps)
+    score: float  # that detection's car probability (NaN when no detection overlaps)
+
+
+def object_outcomes(
+    matches: Sequence[metrics.FrameMatches],
+    frame_ids: Sequence[int],
+    setting: tuple[str, float] = metrics.UNCERTAINTY_SETTING,
+) -> list[ObjectOutcome]:
+    """The ``ObjectOutcome`` of every valid ground truth of ``matches`` (frame ``i`` has
+    id ``frame_ids[i]``), in frame and ground-truth order, under ``setting`` (IoU kind
+    and threshold, one of ``metrics.MATCH_SETTINGS``)."""
+    if len(frame_ids) != len(matches):
+        raise ValueError(f"{len(frame_ids)} frame ids for {len(matches)} matched frames")
+    s = metrics.MATCH_SETTINGS.index(setting)
+    levels = (*metrics.LEVELS, "ignored")
+    out = []
+    for frame_id, f in zip(frame_ids, matches):
+        g = len(f.gt_boxes)
+        iou = np.zeros((len(f.box), g))
+        if len(f.box) and g:
+            iou = np.asarray(metrics.iou_matrices(f.box.astype(np.float32), f.gt_boxes.astype(np.float32))[setting[0]])
+        for j in range(g):
+            found = np.flatnonzero(f.matched[s] == j)
+            d = int(found[0]) if found.size else (int(np.argmax(iou[:, j])) if len(f.box) else -1)
+            overlap = float(iou[d, j]) if d >= 0 else 0.0
+            out.append(ObjectOutcome(
+                frame_id=int(frame_id),
+                distance=float(np.hypot(*f.gt_boxes[j, :2])),
+                difficulty=levels[int(f.gt_difficulty[j])],
+                detected=bool(found.size),
+                iou=overlap,
+                score=float(f.score[d]) if d >= 0 and overlap > 0.0 else math.nan,
+            ))
+    return out
+
+
+def outcomes_markdown(outcomes: Sequence[ObjectOutcome], setting: tuple[str, float], within: float) -> str:
+    """A Markdown table of ``outcomes``, one row per car, then how many of the cars
+    within ``within`` m were detected."""
+    kind, threshold = setting
+    lines = [f"| frame | distance (m) | difficulty | detected ({kind.upper()} IoU > {threshold:g}) | "
+             f"{kind.upper()} IoU | score |", "|---|---|---|---|---|---|"]
+    for o in outcomes:
+        score = "-" if math.isnan(o.score) else f"{o.score:.3f}"
+        lines.append(f"| {o.frame_id:06d} | {o.distance:.1f} | {o.difficulty} | {'yes' if o.detected else 'no'} | "
+                     f"{o.iou:.2f} | {score} |")
+    near = [o for o in outcomes if o.distance <= within]
+    lines.append(f"\nCars within {within:g} m detected: {sum(o.detected for o in near)} of {len(near)}.")
+    return "\n".join(lines) + "\n"
 
 
 def comparison_markdown(columns: dict[str, dict[str, float]], keys: Sequence[tuple[str, str]]) -> str:

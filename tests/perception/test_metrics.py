@@ -9,6 +9,7 @@ import pytest
 from scipy import stats
 
 from jaxav.perception import metrics as M
+from jaxav.perception import scoring
 from jaxav.sim.lidar import VehicleLabels
 
 EASY, MODERATE, HARD, IGNORED = (M.FrameGroundTruth.EASY, M.FrameGroundTruth.MODERATE,
@@ -380,3 +381,25 @@ def test_refinement_metrics_compare_refined_boxes_and_proposals_with_the_same_gr
         assert out[f"refine/size_std_ratio/{name}"] == pytest.approx(1.0)
     # Frames without proposals (the surrogate's) give no refinement keys.
     assert M.refinement_metrics([_frame(gt, det, [0.9, 0.8, 0.7])]) == {}
+
+
+def test_object_outcomes_report_each_car_found_missed_or_nearly_found():
+    # Frame 7: car 0 found by a box a quarter length ahead (IoU 3/5); car 1 nearly found,
+    # by a box 0.7 of a length ahead (IoU 0.3 / 1.7, below 0.5); car 2 with nothing near.
+    # Frame 9: one car, no detections. Distances 10.0 / 18.0 / 26.0 m and 18.4 m.
+    gt = _cars(3)
+    det = np.stack([_shift_along_heading(gt[0], 0.25 * CAR[3]), _shift_along_heading(gt[1], 0.7 * CAR[3])])
+    lone = _cars(2)[1:].copy()
+    lone[0, 1] = 7.0
+    frames = [_frame(gt, det, [0.9, 0.4], difficulty=[EASY, MODERATE, HARD]), _frame(lone, np.zeros((0, 7)), [])]
+    out = scoring.object_outcomes(frames, [7, 9])
+    assert [(o.frame_id, o.difficulty, o.detected) for o in out] == [
+        (7, "easy", True), (7, "moderate", False), (7, "hard", False), (9, "easy", False)]
+    np.testing.assert_allclose([o.distance for o in out], [10.0, 18.0, 26.0, np.hypot(18.0, 7.0)], atol=1e-9)
+    np.testing.assert_allclose([o.iou for o in out], [0.6, 0.3 / 1.7, 0.0, 0.0], atol=1e-4)
+    np.testing.assert_array_equal([o.score for o in out], [0.9, 0.4, np.nan, np.nan])
+    table = scoring.outcomes_markdown(out, M.UNCERTAINTY_SETTING, within=20.0)
+    assert "| 000007 | 10.0 | easy | yes | 0.60 | 0.900 |" in table and "| 000009 | 19.3 | easy | no | 0.00 | - |" in table
+    assert table.endswith("Cars within 20 m detected: 1 of 3.\n")
+    with pytest.raises(ValueError, match="2 frame ids for 1"):
+        scoring.object_outcomes(frames[:1], [7, 9])
