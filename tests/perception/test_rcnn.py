@@ -98,6 +98,10 @@ def test_roi_targets_sampling_and_labels():
     matched = gt[iou.argmax(-1)]
     np.testing.assert_allclose(t.local_box, rcnn.boxes_to_roi_frame(jnp.asarray(matched), t.rois), atol=1e-5)
     np.testing.assert_allclose(t.code, rcnn.encode_roi_boxes(t.local_box, t.rois), atol=1e-5)
+    # With a constant size anchor the size targets are the matched boxes' own log sizes.
+    anchor = (3.9, 1.6, 1.56)
+    t = targets(jax.random.key(0), *args, dataclasses.replace(cfg, size_anchor=anchor))
+    np.testing.assert_allclose(t.code[:, 3:6], np.log(np.asarray(t.local_box)[:, 3:6] / anchor), atol=1e-5)
     # The same key draws the same RoIs; another key another sample.
     again = targets(jax.random.key(0), *args, cfg)
     np.testing.assert_array_equal(again.rois, t.rois)
