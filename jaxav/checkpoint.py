@@ -29,12 +29,15 @@ differing entries and their shapes).
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import gc
 import importlib
 import json
 import os
 import pathlib
 import shutil
+import sys
 import typing
 import warnings
 from typing import Any
@@ -71,7 +74,44 @@ _READ_ERRORS = (Exception,)
 
 def _unreadable(where: str | os.PathLike, error: BaseException) -> CorruptCheckpointError:
     first = str(error).strip().splitlines()[0] if str(error).strip() else ""
+    first = first.split(" See full TensorStore details")[0]
     return CorruptCheckpointError(f"{where}: unreadable ({type(error).__name__}: {first[:200]})")
+
+
+def _read(where: str | os.PathLike, read: typing.Callable[[], Any]) -> Any:
+    """``read()``, or a ``CorruptCheckpointError`` naming ``where`` when the files do not
+    read back, raised outside the ``except`` clause: it holds no reference (cause,
+    context) to orbax's failed read, whose abandoned array reads can then be collected
+    (``_collect_abandoned_reads``)."""
+    try:
+        return read()
+    except _READ_ERRORS as e:
+        error = _unreadable(where, e)
+    raise error
+
+
+@contextlib.contextmanager
+def _abandoned_reads_collected() -> typing.Iterator[None]:
+    """Around an orbax checkpointer's life: on a ``CorruptCheckpointError``, once the
+    checkpointer has closed, ``_collect_abandoned_reads`` before the error propagates."""
+    try:
+        yield
+    except CorruptCheckpointError:
+        _collect_abandoned_reads()
+        raise
+
+
+def _collect_abandoned_reads() -> None:
+    """A garbage collection that drops what it prints. A failed orbax restore leaves its
+    other array reads suspended; each, closed at whatever garbage collection found it
+    later, printed an "Exception ignored" traceback from inside orbax: thousands of lines
+    after the one-line error of a corrupt model, or in the middle of a resumed training."""
+    hook = sys.unraisablehook
+    sys.unraisablehook = lambda unraisable: None
+    try:
+        gc.collect()
+    finally:
+        sys.unraisablehook = hook
 
 
 # What a failed write raises from orbax and tensorstore (a full disk is a ValueError RESOURCE_EXHAUSTED).
@@ -248,20 +288,14 @@ def restore(
     where = pathlib.Path(mngr.directory) / str(step)
     if step not in mngr.all_steps():
         raise CheckpointError(f"{where}: no such checkpoint (steps: {list(mngr.all_steps()) or 'none'})")
-    try:
-        stored = mngr.item_metadata(step)[STATE_ITEM]
-    except _READ_ERRORS as e:
-        raise _unreadable(where, e) from e
+    stored = _read(where, lambda: mngr.item_metadata(step)[STATE_ITEM])
     if stored is None:
         raise CorruptCheckpointError(f"{where}/{STATE_ITEM}: missing or unreadable")
     check_structure(str(where), stored.tree, target)
     args = ocp.args.Composite(
         **{STATE_ITEM: ocp.args.StandardRestore(_abstract(target, sharding)), META_ITEM: ocp.args.JsonRestore()}
     )
-    try:
-        out = mngr.restore(step, args=args)
-    except _READ_ERRORS as e:
-        raise _unreadable(where, e) from e
+    out = _read(where, lambda: mngr.restore(step, args=args))
     return out[STATE_ITEM], out[META_ITEM]
 
 
@@ -282,6 +316,7 @@ def restore_newest(
             shutil.rmtree(aside, ignore_errors=True)
             where.rename(aside)
             mngr.reload()
+            _collect_abandoned_reads()  # the manager held the failed restore's reads until its reload
             warnings.warn(f"{e}; skipped, moved to {aside}", stacklevel=2)
             continue
         return state, meta, step
@@ -370,18 +405,12 @@ def load_model(path: str | os.PathLike) -> nnx.Module:
     params = path / PARAMS_DIR
     if not params.is_dir():
         raise CheckpointError(f"{params}: missing; {path} holds no parameters")
-    with ocp.StandardCheckpointer() as checkpointer:
-        try:
-            stored = checkpointer.metadata(params).item_metadata
-        except _READ_ERRORS as e:
-            raise _unreadable(params, e) from e
+    with _abandoned_reads_collected(), ocp.StandardCheckpointer() as checkpointer:
+        stored = _read(params, lambda: checkpointer.metadata(params).item_metadata)
         if stored is None:
             raise CorruptCheckpointError(f"{params}: not an orbax checkpoint")
         check_structure(str(params), stored.tree, target)
-        try:
-            state = checkpointer.restore(params, target)
-        except _READ_ERRORS as e:
-            raise _unreadable(params, e) from e
+        state = _read(params, lambda: checkpointer.restore(params, target))
     # Restored arrays are committed to a device, which jit writes into the program as
     # sharding annotations: uncommitted copies make the loaded model the same program as
     # a freshly built one, so one compilation (and the persistent cache) serves both.
