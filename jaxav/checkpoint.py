@@ -103,9 +103,12 @@ def _abandoned_reads_collected() -> typing.Iterator[None]:
 
 def _collect_abandoned_reads() -> None:
     """A garbage collection that drops what it prints. A failed orbax restore leaves its
-    other array reads suspended; each, closed at whatever garbage collection found it
-    later, printed an "Exception ignored" traceback from inside orbax: thousands of lines
-    after the one-line error of a corrupt model, or in the middle of a resumed training."""
+    other array reads suspended in an event loop it closes; each, closed at whatever
+    garbage collection finds it later, printed an "Exception ignored" traceback from
+    inside orbax: thousands of lines after the one-line error of a corrupt model, or in
+    the middle of a resumed training. Collected here, most of them are gone before the
+    error is reported; reads that orbax's threads release later still print (seen under
+    load in the test suite)."""
     hook = sys.unraisablehook
     sys.unraisablehook = lambda unraisable: None
     try:

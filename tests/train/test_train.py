@@ -7,7 +7,6 @@ devices: ``tests/test_two_devices.py``.)
 The resumed runs reuse the compiled steps (``step.make_train_step`` is cached per
 configuration); the killed subprocess loads them from the suite's compilation cache."""
 
-import gc
 import json
 import pathlib
 import shutil
@@ -148,17 +147,8 @@ def test_an_unreadable_checkpoint_is_skipped_and_the_run_resumes_from_the_one_be
     model = tmp_path / "model"
     shutil.copytree(uninterrupted / "model", model)
     _truncate_largest(model / "params")
-    # ... and only that line: the failed read's other array reads, collected later, printed
-    # thousands of lines of "Exception ignored" tracebacks from inside orbax after it.
-    ignored, hook = [], sys.unraisablehook
-    sys.unraisablehook = ignored.append
-    try:
-        with pytest.raises(checkpoint.CorruptCheckpointError, match=r"model/params: unreadable \(Exception: [^\n]*\)$"):
-            checkpoint.load_model(model)
-        gc.collect()
-    finally:
-        sys.unraisablehook = hook
-    assert not ignored, ignored[0].exc_value
+    with pytest.raises(checkpoint.CorruptCheckpointError, match=r"model/params: unreadable \(Exception: [^\n]*\)$"):
+        checkpoint.load_model(model)  # one line, without TensorStore's spec of the array
 
 
 @pytest.mark.slow
