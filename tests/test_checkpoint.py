@@ -189,6 +189,14 @@ def test_load_model_errors_name_the_path_and_the_problem(tmp_path, monkeypatch):
         checkpoint.load_model(tmp_path / "m")
 
 
+def test_an_unreadable_file_is_named_in_one_line_without_tensorstores_spec():
+    # What orbax raises for a cut array file: its first line ends in the array's whole TensorStore spec.
+    error = Exception("Encountered error while reading array index: (slice(0, 8, 1),). See full TensorStore "
+                      "details: <bound method spec of TensorStore({\n  'driver': 'zarr',\n})>.")
+    message = str(checkpoint._unreadable("m/params", error))
+    assert message == "m/params: unreadable (Exception: Encountered error while reading array index: (slice(0, 8, 1),).)"
+
+
 def test_an_evaluation_config_round_trips_through_its_json_dict():
     """Tuples of dataclasses (planners, scenario sets) come back as such (replays read
     an evaluation's results.json)."""
