@@ -148,7 +148,7 @@ def test_an_unreadable_checkpoint_is_skipped_and_the_run_resumes_from_the_one_be
     shutil.copytree(uninterrupted / "model", model)
     _truncate_largest(model / "params")
     with pytest.raises(checkpoint.CorruptCheckpointError, match=r"model/params: unreadable \(Exception: [^\n]*\)$"):
-        checkpoint.load_model(model)  # one line, without TensorStore's spec of the array
+        checkpoint.load_model(model)  # one line (the spec cut: tests/test_checkpoint.py)
 
 
 @pytest.mark.slow
