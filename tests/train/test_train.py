@@ -24,7 +24,7 @@ from jaxav import checkpoint
 from jaxav.config import ConfigError
 from train import config as train_config
 from train.__main__ import main
-from train.log import read_records
+from train.log import read_records, to_json
 from train import step as step_lib
 from train.trainer import TrainingError, train_and_evaluate
 
@@ -240,3 +240,9 @@ def test_bad_configurations_give_clear_errors(capsys, tmp_path):
     assert not (tmp_path / "run").exists()
     detector = train_config.load(ROOT / "configs" / "detector" / "tiny.py")  # a bare DetectorConfig is wrapped
     assert detector.data.num_points == detector.model.num_points == 256
+
+
+def test_to_json_writes_strict_json_with_null_for_nan_at_any_depth():
+    text = to_json({"a": float("nan"), "cars": [{"score": float("nan"), "iou": 0.5}, {"score": float("inf")}]})
+    parse_strictly = json.JSONDecoder(parse_constant=lambda name: pytest.fail(f"{name} in {text}"))
+    assert parse_strictly.decode(text) == {"a": None, "cars": [{"score": None, "iou": 0.5}, {"score": None}]}
