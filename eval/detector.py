@@ -174,7 +174,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"KITTI {kitti_root}: {len(real)} frames, {view} (KITTI labels cars only in the camera view)\n")
         print(scoring.comparison_markdown({"KITTI": kitti_results}, KEY_METRICS))
         setting = metrics.UNCERTAINTY_SETTING
-        outcomes = scoring.object_outcomes(kitti_matches, [real.frame(i).frame_id for i in range(len(real))], setting)
+        outcomes = scoring.object_outcomes(kitti_matches, [real.frame_id(i) for i in range(len(real))], setting)
         _write_json(out / "kitti_cars.json", {"cars": [dataclasses.asdict(o) for o in outcomes]})
         cars = scoring.outcomes_markdown(outcomes, setting, args.kitti_within)
         files.atomic_write(out / "kitti_cars.md", cars.encode())

@@ -145,11 +145,13 @@ class Frame:
 
 class Source(Protocol):
     """An indexable split: ``len(source)`` frames, ``source.frame(i)`` for ``i`` in
-    ``range(len(source))``."""
+    ``range(len(source))``, and ``source.frame_id(i)``, that frame's id, without reading it."""
 
     def __len__(self) -> int: ...
 
     def frame(self, index: int) -> Frame: ...
+
+    def frame_id(self, index: int) -> int: ...
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -164,10 +166,13 @@ class KittiSource:
     def __len__(self) -> int:
         return len(self.names)
 
+    def frame_id(self, index: int) -> int:
+        return int(self.names[index])
+
     def frame(self, index: int) -> Frame:
         f = kitti.load_frame(self.root, self.names[index], self.nonfinite, self.column16)
         return Frame(
-            frame_id=int(self.names[index]),
+            frame_id=self.frame_id(index),
             points=f.points,
             boxes=f.boxes,
             names=f.names,
@@ -187,8 +192,11 @@ class SimulatedSource:
     def __len__(self) -> int:
         return len(self.indices)
 
+    def frame_id(self, index: int) -> int:
+        return int(self.indices[index])
+
     def frame(self, index: int) -> Frame:
-        frame_id = int(self.indices[index])
+        frame_id = self.frame_id(index)
         scan = jax.tree.map(np.asarray, generate.simulate(generate.frame_key(self.seed, frame_id), self.config))
         labels = scan.labels
         keep = labels.valid & (labels.num_points >= 1)

@@ -13,7 +13,8 @@ starts on the ramp, the only one there, and its goal is in the next lane (the tr
 drives in the others). Everything along the road is placed by arc length on its lane
 (``Lanes.pose_at``), so on the straight road ``s = x + road_behind``.
 
-``sample(key, cfg)`` is jittable (``cfg`` is static) and vmaps over keys. Vehicles are
+``sample(key, cfg)`` is jitted (``cfg`` static: one compilation per configuration, not
+hundreds of operations run one by one) and vmaps over keys. Vehicles are
 placed lane by lane with positive bumper-to-bumper gaps, so that no two boxes overlap by
 construction; the ``valid`` mask marks which of the ``max_vehicles`` slots are used.
 
@@ -30,6 +31,7 @@ harder than 3 m/s^2 at t = 0 for a sixth to a half of the moving cars.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 
 import jax
@@ -357,8 +359,9 @@ def _junction_goal(key: jax.Array, cfg: ScenarioConfig, ego_lane: jax.Array, goa
             jnp.where(turn, turn_s, straight_s) + beyond)
 
 
+@functools.partial(jax.jit, static_argnames="cfg")
 def sample(key: jax.Array, cfg: ScenarioConfig) -> Scenario:
-    """Samples one scenario. Jittable with ``cfg`` static; vmap over ``key`` for a batch."""
+    """Samples one scenario (jitted, ``cfg`` static); vmap over ``key`` for a batch."""
     k_lane, k_goal_lane, k_goal, k_speed, k_veh, k_clut = jax.random.split(key, 6)
     ego_lane = jax.random.randint(k_lane, (), 0, cfg.num_lanes).astype(jnp.int32)
     ego_lane = jnp.zeros_like(ego_lane) if cfg.family == "merge" else ego_lane  # on the ramp

@@ -276,6 +276,9 @@ class _ListSource:
     def frame(self, index):
         return self.frames[index]
 
+    def frame_id(self, index):
+        return self.frames[index].frame_id
+
 
 # ----------------------------------------------------------------------------- the stream
 
@@ -412,7 +415,12 @@ def test_simulated_source_equals_generated_directory(generated):
         np.testing.assert_array_equal(a["num_points"], b["num_points"])
         valid = a["box_valid"]
         assert np.all((a["occluded_fraction"][valid] >= 0) & (a["occluded_fraction"][valid] <= 1))
-    np.testing.assert_array_equal(ds.make_source(SMALL, "val").indices, [4, 9, 14, 19])
+    val = ds.make_source(SMALL, "val")
+    np.testing.assert_array_equal(val.indices, [4, 9, 14, 19])
+    for source in (val, ds.kitti_source(generated, "val")):  # a frame's id without reading the frame
+        ids = [source.frame_id(i) for i in range(len(source))]
+        assert ids == [source.frame(i).frame_id for i in range(len(source))]
+    assert ds.kitti_source(generated, "val").frame_id(0) == 4
 
 
 def test_simulated_batches_with_ground_truth_sampling():
