@@ -6,7 +6,8 @@ and the HDL-64E model the detector is trained on; ``--lidar FILE`` another senso
 reads every frame of each KITTI-layout directory ``--kitti`` (default
 ``../shared/data/kitti``; skipped when absent), computes
 ``jaxav.data.sensor_stats`` on each within the camera's field of view, and writes to
-``--out``: ``sensor.json`` (the summaries), ``sensor.md`` (the tables, also printed)
+``--out``: ``sensor.json`` (the summaries), ``sensor.md`` (the tables, also printed: the
+last says how much a near car's points tell its size, by view)
 and ``sensor.png`` (points per car by distance, intensity by class, ground residual by
 distance). Nothing is trained or compared against a threshold: this is the measurement
 a change of the sensor model reports, before and after.

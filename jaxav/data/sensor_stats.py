@@ -10,7 +10,14 @@ frame), so they are computed the same way on simulated and real frames:
 - **ground residual** by distance: the spread of the ground points about the fitted
   ground plane, what range noise, beam divergence and road roughness leave on a
   surface known to be flat (a scan whose range noise grows with distance shows it
-  growing; a real scan has no other ground truth for its noise).
+  growing; a real scan has no other ground truth for its noise);
+- **size observability**: how much the points of a near car tell its size, per view
+  (end-on, oblique, side-on: ``|sin|`` of the bearing to the car minus its heading): the
+  correlation, over the cars, of the extent of each car's points above the ground band
+  in its own frame (length, width, height) with its labelled size. A car seen from
+  straight behind shows its width and not its length; whatever a detector regresses
+  from the points, a size that is not in them cannot vary with the truth (issue 12's
+  size spread).
 
 The ground has no labels in a real scan: it is the set of points outside every
 labelled box within ``GROUND_BAND`` of a plane ``z = a x + b y + c`` fitted by least
@@ -29,6 +36,10 @@ from jaxav.data import dataset
 
 RANGE_BINS = (0.0, 10.0, 20.0, 30.0, 40.0, 50.0, 70.0)  # m, bird's-eye-view distance of a car or a point
 GROUND_BAND = 0.2  # m about the ground plane
+VIEWS = (("end-on", 0.0, 0.3), ("oblique", 0.3, 0.8), ("side-on", 0.8, 1.01))  # |sin(bearing - heading)| bins
+OBSERVED_WITHIN = 20.0  # m, cars counted in the size observability (near enough to show their faces) ...
+OBSERVED_MIN_POINTS = 30  # ... with at least this many points above the ground band
+MIN_CARS_FOR_CORRELATION = 5
 FIT_BAND = 0.5  # m about the flat start plane for the first fit
 FIT_ITERATIONS = 3
 
@@ -39,6 +50,10 @@ class FrameStats:
 
     car_points: np.ndarray  # [K] int, points inside each labelled car box
     car_distance: np.ndarray  # [K] m, BEV distance of each car's centre
+    car_size: np.ndarray  # [K, 3] labelled (l, w, h) of each car
+    car_points_above_ground: np.ndarray  # [K] int, its points above the ground band
+    car_extent: np.ndarray  # [K, 3] m, their extent in the car's own frame (NaN: fewer than 3)
+    car_view: np.ndarray  # [K] |sin(bearing - heading)|: 0 seen end-on, 1 side-on
     car_intensity: np.ndarray  # [M] intensity of the points inside car boxes
     ground_intensity: np.ndarray  # [G] intensity of the ground points
     ground_distance: np.ndarray  # [G] m, BEV distance of each ground point
@@ -85,19 +100,65 @@ def frame_stats(frame: dataset.Frame, mount_height: float, field_of_view: float,
     residual = points[:, 2] - points[:, :2] @ plane[:2] - plane[2]
     ground = ~in_any & (np.abs(residual) <= GROUND_BAND)
     on_car = in_car.any(1)
+    above = in_car & (residual > GROUND_BAND)[:, None]  # [P, K]
     return FrameStats(
-        car_points=in_car.sum(0), car_distance=np.hypot(cars[:, 0], cars[:, 1]),
+        car_points=in_car.sum(0), car_distance=np.hypot(cars[:, 0], cars[:, 1]), car_size=cars[:, 3:6],
+        car_points_above_ground=above.sum(0),
+        car_extent=np.array([_extent(points[above[:, k], :3], car) for k, car in enumerate(cars)]).reshape(-1, 3),
+        car_view=np.abs(np.sin(np.arctan2(cars[:, 1], cars[:, 0]) - cars[:, 6])),
         car_intensity=points[on_car, 3], ground_intensity=points[ground, 3],
         ground_distance=distance[ground], ground_residual=residual[ground], returns=len(points), plane=plane,
     )
 
 
+def _extent(xyz: np.ndarray, box: np.ndarray) -> np.ndarray:
+    """``[3]`` extent (max - min) of the points ``xyz [P, 3]`` along the axes of ``box [7]``
+    (length, width, height); NaN with fewer than 3 points."""
+    if len(xyz) < 3:
+        return np.full(3, np.nan)
+    c, s = np.cos(box[6]), np.sin(box[6])
+    d = xyz - box[:3]
+    local = np.column_stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1], d[:, 2]])
+    return local.max(0) - local.min(0)
+
+
+def size_observability(stats: list[FrameStats]) -> list[dict]:
+    """Per view of ``VIEWS``: the cars within ``OBSERVED_WITHIN`` m with at least
+    ``OBSERVED_MIN_POINTS`` points above the ground band, and the Pearson correlation of
+    their points' extent with their labelled size per dimension (l, w, h; None with fewer
+    than ``MIN_CARS_FOR_CORRELATION`` cars or a constant column)."""
+    cat = _pooled(stats)
+    extent, size = cat["car_extent"], cat["car_size"]
+    counted = (cat["car_points_above_ground"] >= OBSERVED_MIN_POINTS) & (cat["car_distance"] < OBSERVED_WITHIN)
+    rows = []
+    for name, lo, hi in VIEWS:
+        sel = counted & (cat["car_view"] >= lo) & (cat["car_view"] < hi)
+        corr = [None] * 3
+        if sel.sum() >= MIN_CARS_FOR_CORRELATION:
+            corr = [_correlation(extent[sel, k], size[sel, k]) for k in range(3)]
+        rows.append({"view": name, "cars": int(sel.sum()), "corr_extent_size_lwh": corr})
+    return rows
+
+
+def _pooled(stats: list[FrameStats]) -> dict[str, np.ndarray]:
+    """The per-car and per-point fields of ``stats`` concatenated over the frames."""
+    return {f.name: np.concatenate([getattr(s, f.name) for s in stats]) if stats
+            else np.zeros((0, 3) if f.name in ("car_size", "car_extent") else 0)
+            for f in dataclasses.fields(FrameStats) if f.name not in ("returns", "plane")}
+
+
+def _correlation(a: np.ndarray, b: np.ndarray) -> float | None:
+    if np.std(a) == 0.0 or np.std(b) == 0.0:
+        return None
+    return float(np.corrcoef(a, b)[0, 1])
+
+
 def summarize(stats: list[FrameStats]) -> dict:
     """The statistics of a set of frames: per range bin the cars, their median points and
     the ground residual's standard deviation; the median intensities of car and ground
-    points and their difference; the ground share (ground points over returns, pooled)."""
-    cat = {f.name: np.concatenate([getattr(s, f.name) for s in stats]) if stats else np.zeros(0)
-           for f in dataclasses.fields(FrameStats) if f.name not in ("returns", "plane")}
+    points and their difference; the ground share (ground points over returns, pooled);
+    the size observability (``size_observability``)."""
+    cat = _pooled(stats)
     bins = []
     for lo, hi in zip(RANGE_BINS[:-1], RANGE_BINS[1:]):
         car = (cat["car_distance"] >= lo) & (cat["car_distance"] < hi)
@@ -119,12 +180,13 @@ def summarize(stats: list[FrameStats]) -> dict:
         "intensity_car_median": car_i, "intensity_ground_median": ground_i,
         "intensity_car_minus_ground": None if car_i is None or ground_i is None else car_i - ground_i,
         "ground_share": len(cat["ground_residual"]) / returns if returns else None,
+        "size_observability": size_observability(stats),
     }
 
 
 def format_markdown(summaries: dict[str, dict]) -> str:
-    """Two tables, the sources side by side (``{name: summarize(...)}``): the frame-level
-    figures, and points per car and ground residual by range."""
+    """Three tables, the sources side by side (``{name: summarize(...)}``): the frame-level
+    figures; points per car and ground residual by range; the size observability."""
     names = list(summaries)
 
     def cell(value, fmt):
@@ -146,4 +208,15 @@ def format_markdown(summaries: dict[str, dict]) -> str:
             b = summaries[n]["by_range"][i]
             row += [str(b["cars"]), cell(b["points_per_car_median"], ".0f"), cell(b["ground_residual_std_m"], ".3f")]
         lines.append(f"| {lo:g}-{hi:g} | " + " | ".join(row) + " |")
+    lines += ["", f"Size observability: cars within {OBSERVED_WITHIN:g} m with at least {OBSERVED_MIN_POINTS} points "
+              "above the ground band; correlation of their points' extent with their labelled length / width / height",
+              "",
+              "| view | " + " | ".join(f"cars {n} | corr l / w / h {n}" for n in names) + " |",
+              "|---|" + "---|---|" * len(names)]
+    for i, (view, _, _) in enumerate(VIEWS):
+        row = []
+        for n in names:
+            v = summaries[n]["size_observability"][i]
+            row += [str(v["cars"]), " / ".join(cell(c, ".2f") for c in v["corr_extent_size_lwh"])]
+        lines.append(f"| {view} | " + " | ".join(row) + " |")
     return "\n".join(lines) + "\n"

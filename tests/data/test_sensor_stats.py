@@ -36,6 +36,56 @@ def _frame(rng: np.random.Generator) -> tuple[dataset.Frame, dict]:
     return frame, {"ground": ground}
 
 
+def _faces(box: np.ndarray, faces: tuple[str, ...], rng: np.random.Generator, per_face: int = 60):
+    """Points ``[F per_face, 4]`` on the named vertical faces ("rear", "left") of ``box``
+    (1 cm inside it), from 0.3 m above its bottom to its top, across 98% of the face:
+    from one end to the other and from bottom to top, the rest at random."""
+    l, w, h = box[3:6]
+    u = rng.uniform(-0.49, 0.49, (per_face, 2))
+    u[:2] = [[-0.49, -0.49], [0.49, 0.49]]
+    z = box[2] - h / 2 + 0.3 + (u[:, 1] + 0.5) * (h - 0.3)
+    local = {"rear": np.column_stack([np.full(per_face, 0.01 - l / 2), u[:, 0] * w]),
+             "left": np.column_stack([u[:, 0] * l, np.full(per_face, w / 2 - 0.01)])}
+    xy = np.concatenate([local[f] for f in faces])
+    c, s = np.cos(box[6]), np.sin(box[6])
+    world = np.column_stack([box[0] + c * xy[:, 0] - s * xy[:, 1], box[1] + s * xy[:, 0] + c * xy[:, 1],
+                             np.tile(z, len(faces)), np.full(len(xy), 0.1)])
+    return world
+
+
+def test_size_observability_sees_the_width_of_a_car_seen_from_behind_and_not_its_length():
+    """Cars straight ahead and behind (end-on) show one end: its extent is 98% of their
+    width and height, its length is 0 for every car (no correlation); cars at the side
+    heading along x (side-on, bearing 90 degrees) show their left face: length and height.
+    The extents against a brute-force rotation of each car's points."""
+    rng = np.random.default_rng(3)
+    sizes = np.column_stack([rng.uniform(3.5, 4.8, 12), rng.uniform(1.5, 1.9, 12), rng.uniform(1.3, 1.8, 12)])
+    ahead = [np.array([x, 0.0, -1.73 + s[2] / 2, *s, 0.0]) for x, s in zip((6, 12, 18, -6, -12, -18), sizes[:6])]
+    beside = [np.array([0.5 + 0.1 * i, -(4.0 + 2.5 * i), -1.73 + s[2] / 2, *s, 0.0]) for i, s in enumerate(sizes[6:])]
+    boxes = np.array(ahead + beside)
+    cars = np.concatenate([_faces(b, ("rear",), rng) for b in ahead] + [_faces(b, ("left",), rng) for b in beside])
+    ground = np.column_stack([rng.uniform(-60, 60, (2000, 2)), np.full(2000, -1.73), np.full(2000, 0.3)])
+    points = np.concatenate([cars, ground])
+    frame = dataset.Frame(frame_id=0, points=points.astype(np.float32), boxes=boxes, names=np.array(["Car"] * 12),
+                          occlusion=np.zeros(12, np.int32), occluded_fraction=np.zeros(12))
+    stats = S.frame_stats(frame, mount_height=1.73, field_of_view=0.0)
+    np.testing.assert_array_equal(stats.car_points_above_ground, 60)
+    np.testing.assert_allclose(stats.car_view[:6], 0.0, atol=1e-9)
+    assert np.all(stats.car_view[6:] > 0.98)
+    for k, box in enumerate(boxes):  # brute force: the car's points turned into its frame
+        mine = cars[60 * k:60 * (k + 1), :3].astype(np.float32).astype(np.float64) - box[:3]
+        np.testing.assert_allclose(stats.car_extent[k], np.ptp(mine, 0), atol=1e-5)  # yaw 0: the axes themselves
+    np.testing.assert_allclose(stats.car_extent[:6, 0], 0.0, atol=1e-5)  # the rear face has no length
+    rows = {r["view"]: r for r in S.size_observability([stats])}
+    assert rows["end-on"]["cars"] == 6 and rows["side-on"]["cars"] == 6 and rows["oblique"]["cars"] == 0
+    end_on, side_on = rows["end-on"]["corr_extent_size_lwh"], rows["side-on"]["corr_extent_size_lwh"]
+    assert end_on[0] is None and end_on[1] > 0.999 and end_on[2] > 0.999  # no length spread at all: None
+    assert side_on[0] > 0.999 and side_on[1] is None and side_on[2] > 0.999
+    assert rows["oblique"]["corr_extent_size_lwh"] == [None, None, None]
+    table = S.format_markdown({"a": S.summarize([stats])})
+    assert "| end-on | 6 | - / " in table and "| oblique | 0 | - / - / - |" in table
+
+
 def test_ground_plane_is_the_least_squares_plane_of_the_ground_points():
     frame, parts = _frame(np.random.default_rng(0))
     near = np.hypot(parts["ground"][:, 0], parts["ground"][:, 1]) <= 70.0
@@ -111,5 +161,8 @@ def test_sensor_command_writes_the_tables_and_the_figure(tmp_path, capsys):
     summaries = json.loads((tmp_path / "sensor.json").read_text())
     assert summaries["simulated"]["frames"] == 2 and summaries["simulated"]["cars"] > 0
     assert summaries["simulated"]["intensity_car_minus_ground"] < -0.1
+    views = summaries["simulated"]["size_observability"]
+    assert [v["view"] for v in views] == ["end-on", "oblique", "side-on"]
+    assert "| end-on |" in (tmp_path / "sensor.md").read_text()
     assert (tmp_path / "sensor.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert (tmp_path / "sensor.md").read_text() in capsys.readouterr().out
