@@ -23,8 +23,16 @@ class ConfigError(ValueError):
 
 def check_fields(cfg: Any, checks: typing.Iterable[tuple[bool, str, str]]) -> None:
     """Validation of a configuration's ``__post_init__``: raises
-    ``ConfigError("Class.field=value: why")`` for the first failed ``(ok, field, why)``
-    (``field`` may be dotted)."""
+    ``ConfigError("Class.field=value: why")`` for a field that cannot be hashed (a list
+    where a tuple belongs: the configuration could not be a static argument of
+    ``jax.jit``), then for the first failed ``(ok, field, why)`` (``field`` may be dotted)."""
+    for field in dataclasses.fields(cfg):
+        value = getattr(cfg, field.name)
+        try:
+            hash(value)
+        except TypeError:
+            raise ConfigError(f"{type(cfg).__name__}.{field.name}={value!r}: must be hashable (a tuple, not a "
+                              f"list): a configuration is a static argument of jitted functions") from None
     for ok, name, why in checks:
         if not ok:
             value = functools.reduce(getattr, name.split("."), cfg)

@@ -5,6 +5,7 @@ import pathlib
 import pytest
 
 from jaxav.config import ConfigError, apply_overrides, load_config
+from jaxav.planning.config import PlannerConfig
 from jaxav.sim.scenario import ScenarioConfig
 
 
@@ -39,6 +40,16 @@ def test_optional_fields_take_nested_lists_as_tuples_and_none():
     assert cfg.obstacle_cov == ((0.5, 0), (0, 0.5))
     hash(cfg)
     assert apply_overrides(cfg, ["obstacle_cov=None"]).obstacle_cov is None
+
+
+def test_a_list_where_a_tuple_belongs_is_a_config_error_naming_the_field():
+    """Configurations are static arguments of jitted functions (``scenario.sample``, the
+    planner): a list would fail in jit's hashing, far from where it was written."""
+    with pytest.raises(ConfigError, match=r"ScenarioConfig\.num_vehicles=\[4, 8\]: must be hashable"):
+        ScenarioConfig(num_vehicles=[4, 8])
+    with pytest.raises(ConfigError, match=r"PlannerConfig\.initial_cov=\[\[0\.05"):
+        PlannerConfig(initial_cov=[[0.05, 0.0, 0.0], [0.0, 0.05, 0.0], [0.0, 0.0, 0.02]])
+    assert hash(ScenarioConfig(num_vehicles=(4, 8))) == hash(ScenarioConfig(num_vehicles=(4, 8)))
 
 
 def test_validation_errors_of_the_config_become_config_errors():
