@@ -148,6 +148,7 @@ def _pooled(stats: list[FrameStats]) -> dict[str, np.ndarray]:
 
 
 def _correlation(a: np.ndarray, b: np.ndarray) -> float | None:
+    """Pearson's correlation of ``a`` and ``b``; None where either is constant."""
     if np.std(a) == 0.0 or np.std(b) == 0.0:
         return None
     return float(np.corrcoef(a, b)[0, 1])
