@@ -127,7 +127,11 @@ def size_observability(stats: list[FrameStats]) -> list[dict]:
     ``OBSERVED_MIN_POINTS`` points above the ground band, and the Pearson correlation of
     their points' extent with their labelled size per dimension (l, w, h; None with fewer
     than ``MIN_CARS_FOR_CORRELATION`` cars or a constant column)."""
-    cat = _pooled(stats)
+    return _size_observability(_pooled(stats))
+
+
+def _size_observability(cat: dict[str, np.ndarray]) -> list[dict]:
+    """``size_observability`` of the pooled fields (``_pooled``)."""
     extent, size = cat["car_extent"], cat["car_size"]
     counted = (cat["car_points_above_ground"] >= OBSERVED_MIN_POINTS) & (cat["car_distance"] < OBSERVED_WITHIN)
     rows = []
@@ -181,7 +185,7 @@ def summarize(stats: list[FrameStats]) -> dict:
         "intensity_car_median": car_i, "intensity_ground_median": ground_i,
         "intensity_car_minus_ground": None if car_i is None or ground_i is None else car_i - ground_i,
         "ground_share": len(cat["ground_residual"]) / returns if returns else None,
-        "size_observability": size_observability(stats),
+        "size_observability": _size_observability(cat),
     }
 
 
