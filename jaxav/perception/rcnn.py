@@ -68,8 +68,8 @@ class RCNNConfig:
     # this field.
     refine_feature_dropout: float = 0.0
     # The size anchor of the box code, (l, w, h) m: None, the RoI's own size (models saved
-    # before this field, checkpoints/cpu among them), or a constant, the mean car size
-    # (configs/detector/paper.py, configs/train/cpu_kitti_stage2.py). Against
+    # before this field), or a constant, the mean car size (configs/detector/paper.py,
+    # configs/train/cpu_stage2.py, configs/train/cpu_kitti_stage2.py). Against
     # the RoI's size the targets of the jittered ground-truth RoIs are their jitter, which
     # the head cannot see: it learns to shrink every size toward its RoI's (issue 12).
     size_anchor: tuple[float, float, float] | None = None

@@ -5,7 +5,7 @@ frames of their own validation split.
 - Stage 2 refines its proposals (issue 12). A model whose refinement branch predicts the
   mean code, as the model shipped before that issue did, leaves the mean 3D IoU of its
   true positives where their proposals had it and fails here (gain 0.0004 on these 4
-  frames, against 0.072 for the model shipped with issue 12).
+  frames, against 0.092 for ``checkpoints/cpu`` and 0.067 for ``cpu_kitti`` now).
 - ``predict`` of ``checkpoints/cpu`` on those frames equals its outputs before the kernels
   were made fast (issue 16: farthest point sampling by max-then-index, the two-level three
   nearest neighbours, the polygon clipping's selects), recorded by this file's ``--write``
