@@ -9,7 +9,10 @@ frames of their own validation split.
 - ``predict`` of ``checkpoints/cpu`` on those frames equals its outputs before the kernels
   were made fast (issue 16: farthest point sampling by max-then-index, the two-level three
   nearest neighbours, the polygon clipping's selects), recorded by this file's ``--write``
-  at commit 114dad7 (the implementation before) into ``data/predict_reference.npz``. The
+  into ``data/predict_reference.npz`` with the implementation before (for the model shipped
+  now, a worktree of commit 9b8afbc with ``jaxav/perception/pointnet2.py`` of 8dacfeb^ and
+  8dacfeb's hunk of ``jaxav/geometry.py`` reverted; for the model before it, commit 114dad7
+  itself, which cannot load the newer head). The
   kernels compute the same values (each is tested against its NumPy oracle); this is the
   whole function on trained weights, where a kernel that picked another neighbour or
   sample would move boxes and scores. Run ``python tests/perception/test_shipped_detector.py
