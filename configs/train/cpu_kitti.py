@@ -3,8 +3,9 @@ KITTI scans (issue 12, items 2-3; the model trained on it: ``checkpoints/cpu_kit
 (intensities and noise from ``python -m eval sensor``), points and boxes cropped to the
 camera's field of view (``KITTI_CAMERA_FOV``: KITTI labels cars only there, and
 PointRCNN samples its points there), ground-truth sampling up to 15 cars a frame; the data size of
-``configs/train/cpu.py`` and 1.5 times the schedule of the shipped model (its stage 1 in
-that run, its stage 2 in ``configs/train/cpu_stage2.py``): 4.5 + 3 + 1.5 epochs, 1800 +
+``configs/train/cpu.py`` and 1.5 times the schedule the ``cpu`` model had when this was made
+(stage 1: 3 epochs, in that run; stage 2: 2 + 1, since retrained longer by
+``configs/train/cpu_stage2.py``): 4.5 + 3 + 1.5 epochs, 1800 +
 1200 + 600 steps of four frames, trained from scratch in one run (about 90 minutes on the
 2-core CPU). A model trained on it is scored
 on frames of its own sensor (``python -m eval detector`` reads the data config from the
