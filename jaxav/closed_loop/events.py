@@ -31,6 +31,8 @@ both branches run, the plan and the re-check included, in every frame.
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 
@@ -56,6 +58,7 @@ def predicted_beliefs(planned: ObstacleBelief, elapsed: jax.Array, cfg: PlannerC
                            velocity=planned.velocity * ratio[:, None], age=planned.age + elapsed)
 
 
+@functools.partial(jax.jit, static_argnames=("cfg", "gate"))
 def unexpected(predicted: ObstacleBelief, now: ObstacleBelief, cfg: PlannerConfig, gate: float = GATE_99
                ) -> jax.Array:
     """``[K]`` bool: the beliefs of ``now [K]`` kept by ``cfg`` (``risk.kept_obstacles``)

@@ -28,6 +28,7 @@ detection takes the velocity of the nearest true vehicle within ``association_ra
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from typing import Callable
 
@@ -131,6 +132,7 @@ def associated_velocity(centres: jax.Array, vehicles: Vehicles, radius: float) -
     return jnp.where((jnp.min(gap, 1) <= radius)[:, None], velocity, 0.0)
 
 
+@functools.partial(jax.jit, static_argnames="cfg")
 def belief_from_detections(
     det: FrameDetections, ego_pose: jax.Array, vehicles: Vehicles, cfg: PerceptionConfig
 ) -> ObstacleBelief:
@@ -186,6 +188,7 @@ def in_full_view(belief: ObstacleBelief, ego_pose: jax.Array, cfg: PerceptionCon
     return jnp.any(jax.vmap(inside)(view_poses(ego_pose, cfg)), axis=0)
 
 
+@functools.partial(jax.jit, static_argnames="cfg")
 def remember(current: ObstacleBelief, previous: ObstacleBelief, elapsed: jax.Array | float, ego_pose: jax.Array,
              cfg: PerceptionConfig) -> ObstacleBelief:
     """The beliefs of a cycle: this frame's ``current [K]`` and those of the ``previous``

@@ -36,6 +36,7 @@ one-axis mesh (``shard_map``).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import os
 import pathlib
@@ -175,6 +176,7 @@ def load_episodes(path: str | os.PathLike) -> tuple[Episodes, dict[str, float]]:
     return Episodes(**fields, beliefs=belief), extra
 
 
+@functools.partial(jax.jit, static_argnames="cfg")
 def track(ego: jax.Array, path: Path, step: jax.Array, stop_at_end: jax.Array, prev_errors: jax.Array,
           stop_lane: jax.Array, lanes: Lanes, cfg: ClosedLoopConfig) -> tuple[jax.Array, jax.Array]:
     """The tracking controller: control ``[2]`` and tracking errors ``[2]`` that follow
@@ -260,6 +262,7 @@ def in_one_lane(ego: jax.Array, size: jax.Array, lanes: Lanes) -> tuple[jax.Arra
     return jnp.abs(d) + reach <= 0.5 * lanes.width[lane] + LANE_TOLERANCE, lane
 
 
+@functools.partial(jax.jit, static_argnames="dt")
 def fault_of(final: env.EnvState, ego: jax.Array, savable: jax.Array, dt: float) -> jax.Array:
     """``[]`` int32, the ``FAULTS`` index of an episode that ended in ``final`` after
     executing the states ``ego [S + 1, 4]`` (the start first): 0 without a collision;

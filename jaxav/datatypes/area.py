@@ -111,6 +111,7 @@ class DrivableArea:
     def capacity(self) -> int:
         return self.valid.shape[-1]
 
+    @jax.jit
     def contains_point(self, xy: jax.Array) -> jax.Array:
         """``[...]`` bool: the points ``xy [..., 2]`` lie in the area (inside the bounds,
         not strictly inside a keep-out polygon)."""
@@ -122,11 +123,13 @@ class DrivableArea:
         strictly_in = jnp.all((depth < 0.0) | ~self.edge_valid, -1) & self.valid  # [..., K]
         return inside & ~jnp.any(strictly_in, -1)
 
+    @jax.jit
     def contains(self, pose: jax.Array, half_extent: jax.Array) -> jax.Array:
         """``[]`` bool: the rectangle of half-extents ``half_extent [2]`` at ``pose [3]``
         lies in the area (``check``'s exact test; touching the boundary counts as inside)."""
         return self.check(pose, half_extent, jnp.zeros((2, 2), jnp.float32))[1]
 
+    @jax.jit
     def check(self, pose: jax.Array, half_extent: jax.Array, position_cov: jax.Array) -> tuple[jax.Array, jax.Array]:
         """Risk ``[]`` and containment ``[]`` bool of the ego rectangle of half-extents
         ``half_extent [2]`` at ``pose [3]`` with position covariance ``position_cov [2,

@@ -5,6 +5,8 @@ uncertainty) or to pack a larger one (``pack_nearest``)."""
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 from flax import struct
@@ -63,6 +65,7 @@ def pack_nearest(belief: ObstacleBelief, capacity: int, nearest_to: jnp.ndarray 
     return jax.tree.map(pack, belief)
 
 
+@functools.partial(jax.jit, static_argnames="capacity")
 def belief_from_boxes(
     boxes: jnp.ndarray, speed: jnp.ndarray, valid: jnp.ndarray, capacity: int,
     position_std: jnp.ndarray | float = 0.3, extent_std: jnp.ndarray | float = 0.1,

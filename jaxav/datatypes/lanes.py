@@ -86,6 +86,7 @@ class Lanes:
         """``[L]`` m: each lane's arc length."""
         return self.arc[..., -1]
 
+    @jax.jit
     def frenet(self, xy: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
         """``s [L]``, ``d [L]`` and ``heading [L]`` of the point ``xy [2]`` on every lane
         (``_frenet`` on each)."""
@@ -95,6 +96,7 @@ class Lanes:
         """``s []``, ``d []`` and ``heading []`` of the point ``xy [2]`` on lane ``lane`` alone."""
         return _frenet(self.points[lane], self.arc[lane], xy)
 
+    @jax.jit
     def nearest(self, xy: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
         """``lane []`` int32, ``s``, ``d`` and ``heading`` (``[]`` each): the valid lane whose
         centre line is nearest the point ``xy [2]`` and its Frenet coordinates."""
@@ -102,6 +104,7 @@ class Lanes:
         lane = jnp.argmin(jnp.where(self.valid, jnp.abs(d), jnp.inf)).astype(jnp.int32)
         return lane, s[lane], d[lane], heading[lane]
 
+    @jax.jit
     def pose_at(self, lane: jax.Array, s: jax.Array, d: jax.Array) -> tuple[jax.Array, jax.Array]:
         """``xy [2]`` and ``heading []`` of the point at arc length ``s`` and offset ``d``
         (left positive) on lane ``lane``; before its start and past its end the lane goes

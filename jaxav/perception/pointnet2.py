@@ -8,6 +8,7 @@ vmap the kernels over it. Distances are Euclidean, in metres.
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import Sequence
 
@@ -29,6 +30,7 @@ def squared_distances(a: jax.Array, b: jax.Array) -> jax.Array:
 _WORD = 32  # mask bits per packed word
 
 
+@jax.jit
 def nth_true(mask: jax.Array, ranks: jax.Array) -> tuple[jax.Array, jax.Array]:
     """For each row of ``mask [S, N]``, the index of its ``ranks [S, k]``-th true entry
     (0-based, in index order) and the number of true entries ``[S]``; indices of ranks
@@ -93,6 +95,7 @@ def farthest_point_sample(
     return indices, jnp.arange(num_samples) < jnp.sum(valid)
 
 
+@functools.partial(jax.jit, static_argnames=("radius", "num_neighbors"))
 def ball_query(
     points: jax.Array, centers: jax.Array, radius: float, num_neighbors: int, valid: jax.Array | None = None
 ) -> tuple[jax.Array, jax.Array]:
@@ -123,6 +126,7 @@ def group(
     return jnp.where((count > 0)[:, None, None], grouped, 0.0)
 
 
+@jax.jit
 def three_nn(
     points: jax.Array, known: jax.Array, known_valid: jax.Array | None = None
 ) -> tuple[jax.Array, jax.Array, jax.Array]:
@@ -191,6 +195,7 @@ def _nearest_three(
     return jnp.sqrt(jnp.where(found, dist, 0.0)), jnp.where(found, indices, 0), found
 
 
+@jax.jit
 def interpolate(
     points: jax.Array, known: jax.Array, known_features: jax.Array, known_valid: jax.Array | None = None
 ) -> jax.Array:

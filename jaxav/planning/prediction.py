@@ -26,6 +26,8 @@ linearly in between and extrapolated at the last predicted speed after.
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 from flax import struct
@@ -75,6 +77,7 @@ def set_speeds(speed: jax.Array, gap: jax.Array, leader_speed: jax.Array, cfg: t
     return speed / (1.0 - interaction) ** (1.0 / cfg.exponent)
 
 
+@functools.partial(jax.jit, static_argnames="cfg")
 def predict(obstacles: ObstacleBelief, keep: jax.Array, cfg: PlannerConfig) -> Prediction | None:
     """The prediction of ``obstacles`` (``keep [K]`` the kept ones) under
     ``cfg.prediction_model`` (module docstring); ``None`` for constant velocity, which

@@ -40,6 +40,8 @@ against ``jaxav.geometry.bev_boxes_overlap``.
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 from jax.scipy.special import erf
@@ -71,6 +73,7 @@ def kept_obstacles(obstacles: ObstacleBelief, cfg: PlannerConfig) -> jax.Array:
     return obstacles.valid & ~misdetection & (obstacles.existence >= cfg.min_existence)
 
 
+@jax.jit
 def pose_checks(
     pose: jax.Array, pose_cov: jax.Array, time: jax.Array, ego_half: jax.Array, obstacles: ObstacleBelief,
     obstacle_cov: jax.Array, keep: jax.Array, accel_var: float = 0.0, horizon: float = jnp.inf,
@@ -113,6 +116,7 @@ def pose_checks(
     return risk, collision
 
 
+@functools.partial(jax.jit, static_argnames="cfg")
 def checks_with_prediction(
     pose: jax.Array, pose_cov: jax.Array, time: jax.Array, ego_half: jax.Array, obstacles: ObstacleBelief,
     obstacle_cov: jax.Array, keep: jax.Array, cfg: PlannerConfig, prediction: Prediction | None = None,

@@ -25,6 +25,7 @@ remaining waste: steps evaluated for lanes that had stopped while others ran.
 
 from __future__ import annotations
 
+import functools
 from typing import ClassVar
 
 import jax
@@ -125,6 +126,7 @@ class ExtendCounts:
     stop_checks_used: jax.Array  # those of selected nodes
 
 
+@functools.partial(jax.jit, static_argnames=("cfg", "stop"))
 def node_checks(
     state: jax.Array, cov: jax.Array, time: jax.Array, spent: jax.Array, problem: Problem, obstacle_cov: jax.Array,
     keep: jax.Array, cfg: PlannerConfig, prediction: Prediction | None = None, stop: bool = True,

@@ -21,6 +21,7 @@ this module's business. Both functions are written for one episode; vmap them.
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -101,6 +102,7 @@ def _judge(state: EnvState, cfg: EnvConfig) -> EnvState:
     return state.replace(collided=collided, reached=reached, off_road=off_road, done=done, clearance=gap)
 
 
+@functools.partial(jax.jit, static_argnames="cfg")
 def init(scenario: Scenario, key: jax.Array, cfg: EnvConfig) -> EnvState:
     """An episode starting from ``scenario``, its motion noise drawn from ``key``."""
     false = jnp.asarray(False)

@@ -14,6 +14,7 @@ for these manoeuvres.
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -58,6 +59,7 @@ def noise_free(cfg: env.EnvConfig) -> env.EnvConfig:
     return dataclasses.replace(cfg, motion_noise=((0.0,) * 3,) * 3, max_steps=10**9)
 
 
+@functools.partial(jax.jit, static_argnames=("cfg", "escape"))
 def savable(scenario: Scenario, cfg: env.EnvConfig, escape: EscapeConfig = EscapeConfig()) -> jax.Array:
     """``[]`` bool: some escape manoeuvre (module docstring) keeps the ego of ``scenario``
     collision-free for ``escape.horizon`` s. Jittable; vmap over scenarios."""

@@ -13,6 +13,7 @@ forward (``lane_keeping_target``).
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -75,6 +76,7 @@ def in_lane_frame(boxes: jax.Array, lanes: Lanes, lane: jax.Array) -> jax.Array:
     return jnp.concatenate([s[:, None], d[:, None], boxes[:, 2:6], wrap_angle(boxes[:, 6] - heading)[:, None]], -1)
 
 
+@functools.partial(jax.jit, static_argnames="cfg")
 def lane_leaders(lane: jax.Array, boxes: jax.Array, valid: jax.Array, lanes: Lanes, cfg: TrafficConfig
                  ) -> tuple[jax.Array, jax.Array]:
     """Gaps ``[N]`` and indices ``[N]`` into ``boxes [M, 7]`` (``valid [M]``) of the leaders
@@ -130,6 +132,7 @@ def _with_ego(vehicles: Vehicles, ego_box: jax.Array, ego_speed: jax.Array, lane
             jnp.concatenate([vehicles.lane, ego_lane[None]]))
 
 
+@functools.partial(jax.jit, static_argnames="cfg")
 def leaders(vehicles: Vehicles, ego_box: jax.Array, ego_speed: jax.Array, lanes: Lanes, cfg: TrafficConfig,
             stop_gap: jax.Array | None = None):
     """Gap and speed ``[V]`` of each vehicle's leader in its lane, the ego included among
@@ -180,6 +183,7 @@ def _fastest_without_braking(desired: jax.Array, gap: jax.Array, leader_speed: j
     return jnp.where(desired > 0.0, v, 0.0)
 
 
+@functools.partial(jax.jit, static_argnames="cfg")
 def equilibrium_speeds(vehicles: Vehicles, ego_box: jax.Array, ego_desired: jax.Array, lanes: Lanes,
                        cfg: TrafficConfig, stop_gap: jax.Array | None = None) -> tuple[jax.Array, jax.Array]:
     """Starting speeds of the vehicles ``[V]`` and the ego ``[]`` in IDM equilibrium,
@@ -211,6 +215,7 @@ def equilibrium_speeds(vehicles: Vehicles, ego_box: jax.Array, ego_desired: jax.
     return speed[:-1], speed[-1]
 
 
+@functools.partial(jax.jit, static_argnames=("dt", "cfg"))
 def step(vehicles: Vehicles, ego_box: jax.Array, ego_speed: jax.Array, lanes: Lanes, dt: float,
          cfg: TrafficConfig, stop_gap: jax.Array | None = None) -> Vehicles:
     """Advances every vehicle by ``dt`` seconds along its heading.
