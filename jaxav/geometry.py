@@ -215,6 +215,7 @@ def bev_iou(box_a: jax.Array, box_b: jax.Array) -> jax.Array:
     return inter / jnp.maximum(union, 1e-9)
 
 
+@jax.jit
 def iou_3d(box_a: jax.Array, box_b: jax.Array) -> jax.Array:
     """3D intersection over union ``[...]`` of boxes ``[..., 7]`` rotated about z
     (broadcast against each other): the BEV intersection area times the overlap of the

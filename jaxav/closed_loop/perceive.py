@@ -168,6 +168,7 @@ def belief_from_detections(
     return pack_nearest(belief, cfg.num_obstacles, ego_pose[:2])
 
 
+@functools.partial(jax.jit, static_argnames="cfg")
 def in_full_view(belief: ObstacleBelief, ego_pose: jax.Array, cfg: PerceptionConfig) -> jax.Array:
     """``[K]`` bool: the box of each belief lies wholly inside one sensor view's crop
     (``view_poses`` of the ego at ``ego_pose [3]``; ahead of the view's sensor and within

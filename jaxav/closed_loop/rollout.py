@@ -238,6 +238,7 @@ def _nearest_vehicle(state: env.EnvState) -> tuple[jax.Array, jax.Array, jax.Arr
     return hit, box, geometry.transform_poses(box[jnp.array([0, 1, 6])], sc.ego_state[:3])
 
 
+@functools.partial(jax.jit, static_argnames="radius")
 def contact_of(state: env.EnvState, belief: ObstacleBelief, time: jax.Array, radius: float
                ) -> tuple[jax.Array, jax.Array]:
     """``(contact [3], perceived [])`` of the vehicle nearest the ego box in ``state``

@@ -92,6 +92,7 @@ class Lanes:
         (``_frenet`` on each)."""
         return jax.vmap(_frenet, (0, 0, None))(self.points, self.arc, xy)
 
+    @jax.jit
     def frenet_on(self, lane: jax.Array, xy: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
         """``s []``, ``d []`` and ``heading []`` of the point ``xy [2]`` on lane ``lane`` alone."""
         return _frenet(self.points[lane], self.arc[lane], xy)

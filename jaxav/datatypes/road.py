@@ -25,6 +25,7 @@ class Road:
         """``y`` of the centre line of ``lane`` (0 is the rightmost)."""
         return (lane + 0.5) * self.lane_width
 
+    @jax.jit
     def contains(self, pose: jax.Array, half_extent: jax.Array) -> jax.Array:
         """``[]`` bool: the box of half-extents ``half_extent [2]`` at ``pose [3]`` lies
         within the road's half-planes ``0 <= y <= width`` and ``x_min <= x <= x_max``

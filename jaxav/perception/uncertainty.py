@@ -18,6 +18,8 @@ Entropies use the natural logarithm (nats).
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 from flax import struct
@@ -126,6 +128,7 @@ class SpatialUncertainty:
     cov: jax.Array  # [..., 2, 2] position covariance incl. extent terms (Eq. 15)
 
 
+@functools.partial(jax.jit, static_argnames="k")
 def spatial_uncertainty(
     box_mean: jax.Array, box_var: jax.Array, ego_pose: jax.Array | None = None, k: float = 0.0
 ) -> SpatialUncertainty:

@@ -10,11 +10,10 @@ planner returns ``PlanResult.INVALID_INPUT`` when one fails (``passes_checks``),
 
 from __future__ import annotations
 
-import dataclasses
-
 import jax
 import jax.numpy as jnp
 import numpy as np
+from flax import struct
 
 from jaxav.datatypes import ObstacleBelief, belief_from_boxes
 from jaxav.planning.config import PlannerConfig
@@ -64,14 +63,14 @@ OBSTACLE_FIELDS = ("centre", "half_extent", "yaw", "velocity", "position_cov", "
                    "mutual_info", "age")
 
 
-@dataclasses.dataclass(frozen=True)
+@struct.dataclass
 class Check:
     """One requirement on a problem's values: ``ok [n]`` for each of the ``n`` values
     (or obstacle slots) ``value [n, ...]`` of the field ``name``; padding obstacle slots
-    always pass."""
+    always pass. A pytree whose name and rule are static (``problem_checks`` is jitted)."""
 
-    name: str
-    rule: str  # what a failing value violates, as the error says it
+    name: str = struct.field(pytree_node=False)
+    rule: str = struct.field(pytree_node=False)  # what a failing value violates, as the error says it
     ok: jax.Array  # [n] bool
     value: jax.Array  # [n, ...]
 
@@ -82,6 +81,7 @@ def _psd(cov: jax.Array) -> jax.Array:
     return symmetric & (jnp.linalg.eigvalsh(0.5 * (cov + jnp.swapaxes(cov, -1, -2)))[..., 0] >= -PSD_TOLERANCE)
 
 
+@jax.jit
 def problem_checks(problem: Problem) -> list[Check]:
     """Every requirement on an unbatched problem, in the order they are reported (the
     finite values first): jittable, so that the compiled planner (``INVALID_INPUT``)

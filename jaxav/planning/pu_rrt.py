@@ -11,6 +11,7 @@ draws the samples; the same key and problem give the same tree and path.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import Callable
 
 import jax
@@ -53,6 +54,7 @@ def node_cost(tree: tree_lib.Tree, cfg: PlannerConfig) -> jax.Array:
     return tree.time + cfg.k_cc * tree.risk
 
 
+@functools.partial(jax.jit, static_argnames="cfg")
 def sample_targets(key: jax.Array, problem: Problem, keep: jax.Array, cfg: PlannerConfig) -> jax.Array:
     """``[max_iterations, 2]`` samples from the free space of the drivable area (Alg. 1):
     uniform over the area's bounds between the start and the goal, ``sample_behind`` m

@@ -54,6 +54,7 @@ from jaxav.planning.prediction import Prediction, cv_time
 _MIN_VARIANCE = 1e-12  # m^2, keeps the erf argument finite without any uncertainty
 
 
+@functools.partial(jax.jit, static_argnames="cfg")
 def obstacle_covariance(obstacles: ObstacleBelief, cfg: PlannerConfig) -> jax.Array:
     """``S_j [K, 2, 2]``: the belief's position covariance plus its extent and orientation
     terms rotated into the world frame, ``R_j diag(extent_std_j^2) R_j^T`` (PU-RRT), or
@@ -65,6 +66,7 @@ def obstacle_covariance(obstacles: ObstacleBelief, cfg: PlannerConfig) -> jax.Ar
     return obstacles.position_cov + extent
 
 
+@functools.partial(jax.jit, static_argnames="cfg")
 def kept_obstacles(obstacles: ObstacleBelief, cfg: PlannerConfig) -> jax.Array:
     """``[K]`` bool: valid obstacles that are not filtered as misdetections (Alg. 1): a
     detection whose predictive entropy and mutual information both exceed their

@@ -50,6 +50,7 @@ def tracking_errors(state: jax.Array, target: jax.Array) -> jax.Array:
     return jnp.stack([heading_error, jnp.sqrt(jnp.sum(delta**2))])
 
 
+@functools.partial(jax.jit, static_argnames="cfg")
 def control(state: jax.Array, target: jax.Array, prev_errors: jax.Array, cfg: PlannerConfig) -> tuple[jax.Array, ...]:
     """The steering law: PD on the heading error for the steering angle, PD on the
     distance for a reference speed in ``[min_speed, max_speed]`` that a proportional
