@@ -8,6 +8,7 @@ leading axes where stated; vmap them for anything else.
 
 from __future__ import annotations
 
+import functools
 import math
 
 import jax
@@ -60,7 +61,7 @@ def rotation_2d(yaw: jax.Array) -> jax.Array:
     return jnp.stack([jnp.stack([c, -s], -1), jnp.stack([s, c], -1)], -2)
 
 
-@jax.jit
+@functools.partial(jax.jit, inline=True)
 def box_corners_bev(boxes: jax.Array) -> jax.Array:
     """Bird's-eye-view corners ``[..., 4, 2]`` of boxes ``[..., 7]``, counter-clockwise
     starting at the front-left corner."""
@@ -89,7 +90,7 @@ def to_box_frame(points: jax.Array, box: jax.Array) -> jax.Array:
     return jnp.concatenate([xy, points[:, 2:3] - box[2]], -1)
 
 
-@jax.jit
+@functools.partial(jax.jit, inline=True)
 def points_in_boxes(points: jax.Array, boxes: jax.Array, margin: float = 0.0) -> jax.Array:
     """Membership ``[N, K]`` of points ``[N, >=3]`` in boxes ``[K, 7]``, each box grown by
     ``margin`` metres on every side (a negative margin shrinks it)."""
@@ -206,7 +207,7 @@ def bev_intersection_area(box_a: jax.Array, box_b: jax.Array) -> jax.Array:
     return jnp.maximum(area, 0.0)
 
 
-@jax.jit
+@functools.partial(jax.jit, inline=True)
 def bev_iou(box_a: jax.Array, box_b: jax.Array) -> jax.Array:
     """Bird's-eye-view intersection over union ``[...]`` of rotated boxes ``[..., 7]``
     (broadcast against each other)."""
@@ -215,7 +216,7 @@ def bev_iou(box_a: jax.Array, box_b: jax.Array) -> jax.Array:
     return inter / jnp.maximum(union, 1e-9)
 
 
-@jax.jit
+@functools.partial(jax.jit, inline=True)
 def iou_3d(box_a: jax.Array, box_b: jax.Array) -> jax.Array:
     """3D intersection over union ``[...]`` of boxes ``[..., 7]`` rotated about z
     (broadcast against each other): the BEV intersection area times the overlap of the
@@ -227,13 +228,13 @@ def iou_3d(box_a: jax.Array, box_b: jax.Array) -> jax.Array:
     return inter / jnp.maximum(union, 1e-9)
 
 
-@jax.jit
+@functools.partial(jax.jit, inline=True)
 def bev_iou_matrix(boxes_a: jax.Array, boxes_b: jax.Array) -> jax.Array:
     """Pairwise BEV IoU ``[N, M]`` of boxes ``[N, 7]`` and ``[M, 7]``."""
     return bev_iou(boxes_a[:, None], boxes_b[None, :])
 
 
-@jax.jit
+@functools.partial(jax.jit, inline=True)
 def iou_3d_matrix(boxes_a: jax.Array, boxes_b: jax.Array) -> jax.Array:
     """Pairwise 3D IoU ``[N, M]`` of boxes ``[N, 7]`` and ``[M, 7]``."""
     return iou_3d(boxes_a[:, None], boxes_b[None, :])

@@ -39,7 +39,7 @@ ARRIVAL_BONUS = 10.0  # reward gained on the step of arrival at the goal
 VEHICLE_FEATURES = 6  # x, y, cos, sin, speed, valid
 
 
-@functools.partial(jax.jit, static_argnames="num_observed")
+@functools.partial(jax.jit, static_argnames="num_observed", inline=True)
 def observation(scenario: Scenario, num_observed: int) -> jax.Array:
     """``[3 + 6 * num_observed]`` observation of one scene (module docstring); the
     vehicles are packed nearest first as the ground-truth beliefs are

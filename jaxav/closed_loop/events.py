@@ -58,7 +58,7 @@ def predicted_beliefs(planned: ObstacleBelief, elapsed: jax.Array, cfg: PlannerC
                            velocity=planned.velocity * ratio[:, None], age=planned.age + elapsed)
 
 
-@functools.partial(jax.jit, static_argnames=("cfg", "gate"))
+@functools.partial(jax.jit, static_argnames=("cfg", "gate"), inline=True)
 def unexpected(predicted: ObstacleBelief, now: ObstacleBelief, cfg: PlannerConfig, gate: float = GATE_99
                ) -> jax.Array:
     """``[K]`` bool: the beliefs of ``now [K]`` kept by ``cfg`` (``risk.kept_obstacles``)

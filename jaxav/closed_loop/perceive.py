@@ -132,7 +132,7 @@ def associated_velocity(centres: jax.Array, vehicles: Vehicles, radius: float) -
     return jnp.where((jnp.min(gap, 1) <= radius)[:, None], velocity, 0.0)
 
 
-@functools.partial(jax.jit, static_argnames="cfg")
+@functools.partial(jax.jit, static_argnames="cfg", inline=True)
 def belief_from_detections(
     det: FrameDetections, ego_pose: jax.Array, vehicles: Vehicles, cfg: PerceptionConfig
 ) -> ObstacleBelief:
@@ -168,7 +168,7 @@ def belief_from_detections(
     return pack_nearest(belief, cfg.num_obstacles, ego_pose[:2])
 
 
-@functools.partial(jax.jit, static_argnames="cfg")
+@functools.partial(jax.jit, static_argnames="cfg", inline=True)
 def in_full_view(belief: ObstacleBelief, ego_pose: jax.Array, cfg: PerceptionConfig) -> jax.Array:
     """``[K]`` bool: the box of each belief lies wholly inside one sensor view's crop
     (``view_poses`` of the ego at ``ego_pose [3]``; ahead of the view's sensor and within
@@ -189,7 +189,7 @@ def in_full_view(belief: ObstacleBelief, ego_pose: jax.Array, cfg: PerceptionCon
     return jnp.any(jax.vmap(inside)(view_poses(ego_pose, cfg)), axis=0)
 
 
-@functools.partial(jax.jit, static_argnames="cfg")
+@functools.partial(jax.jit, static_argnames="cfg", inline=True)
 def remember(current: ObstacleBelief, previous: ObstacleBelief, elapsed: jax.Array | float, ego_pose: jax.Array,
              cfg: PerceptionConfig) -> ObstacleBelief:
     """The beliefs of a cycle: this frame's ``current [K]`` and those of the ``previous``

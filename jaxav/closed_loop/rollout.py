@@ -176,7 +176,7 @@ def load_episodes(path: str | os.PathLike) -> tuple[Episodes, dict[str, float]]:
     return Episodes(**fields, beliefs=belief), extra
 
 
-@functools.partial(jax.jit, static_argnames="cfg")
+@functools.partial(jax.jit, static_argnames="cfg", inline=True)
 def track(ego: jax.Array, path: Path, step: jax.Array, stop_at_end: jax.Array, prev_errors: jax.Array,
           stop_lane: jax.Array, lanes: Lanes, cfg: ClosedLoopConfig) -> tuple[jax.Array, jax.Array]:
     """The tracking controller: control ``[2]`` and tracking errors ``[2]`` that follow
@@ -238,7 +238,7 @@ def _nearest_vehicle(state: env.EnvState) -> tuple[jax.Array, jax.Array, jax.Arr
     return hit, box, geometry.transform_poses(box[jnp.array([0, 1, 6])], sc.ego_state[:3])
 
 
-@functools.partial(jax.jit, static_argnames="radius")
+@functools.partial(jax.jit, static_argnames="radius", inline=True)
 def contact_of(state: env.EnvState, belief: ObstacleBelief, time: jax.Array, radius: float
                ) -> tuple[jax.Array, jax.Array]:
     """``(contact [3], perceived [])`` of the vehicle nearest the ego box in ``state``
@@ -263,7 +263,7 @@ def in_one_lane(ego: jax.Array, size: jax.Array, lanes: Lanes) -> tuple[jax.Arra
     return jnp.abs(d) + reach <= 0.5 * lanes.width[lane] + LANE_TOLERANCE, lane
 
 
-@functools.partial(jax.jit, static_argnames="dt")
+@functools.partial(jax.jit, static_argnames="dt", inline=True)
 def fault_of(final: env.EnvState, ego: jax.Array, savable: jax.Array, dt: float) -> jax.Array:
     """``[]`` int32, the ``FAULTS`` index of an episode that ended in ``final`` after
     executing the states ``ego [S + 1, 4]`` (the start first): 0 without a collision;

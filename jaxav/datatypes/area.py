@@ -21,6 +21,8 @@ hold for the whole step, not only at its ends.
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -111,7 +113,7 @@ class DrivableArea:
     def capacity(self) -> int:
         return self.valid.shape[-1]
 
-    @jax.jit
+    @functools.partial(jax.jit, inline=True)
     def contains_point(self, xy: jax.Array) -> jax.Array:
         """``[...]`` bool: the points ``xy [..., 2]`` lie in the area (inside the bounds,
         not strictly inside a keep-out polygon)."""
@@ -123,13 +125,13 @@ class DrivableArea:
         strictly_in = jnp.all((depth < 0.0) | ~self.edge_valid, -1) & self.valid  # [..., K]
         return inside & ~jnp.any(strictly_in, -1)
 
-    @jax.jit
+    @functools.partial(jax.jit, inline=True)
     def contains(self, pose: jax.Array, half_extent: jax.Array) -> jax.Array:
         """``[]`` bool: the rectangle of half-extents ``half_extent [2]`` at ``pose [3]``
         lies in the area (``check``'s exact test; touching the boundary counts as inside)."""
         return self.check(pose, half_extent, jnp.zeros((2, 2), jnp.float32))[1]
 
-    @jax.jit
+    @functools.partial(jax.jit, inline=True)
     def check(self, pose: jax.Array, half_extent: jax.Array, position_cov: jax.Array) -> tuple[jax.Array, jax.Array]:
         """Risk ``[]`` and containment ``[]`` bool of the ego rectangle of half-extents
         ``half_extent [2]`` at ``pose [3]`` with position covariance ``position_cov [2,

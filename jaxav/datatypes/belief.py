@@ -65,7 +65,7 @@ def pack_nearest(belief: ObstacleBelief, capacity: int, nearest_to: jnp.ndarray 
     return jax.tree.map(pack, belief)
 
 
-@functools.partial(jax.jit, static_argnames="capacity")
+@functools.partial(jax.jit, static_argnames="capacity", inline=True)
 def belief_from_boxes(
     boxes: jnp.ndarray, speed: jnp.ndarray, valid: jnp.ndarray, capacity: int,
     position_std: jnp.ndarray | float = 0.3, extent_std: jnp.ndarray | float = 0.1,

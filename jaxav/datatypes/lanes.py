@@ -16,6 +16,8 @@ stop manoeuvre steers back to a lane's centre line with them.
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -86,18 +88,18 @@ class Lanes:
         """``[L]`` m: each lane's arc length."""
         return self.arc[..., -1]
 
-    @jax.jit
+    @functools.partial(jax.jit, inline=True)
     def frenet(self, xy: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
         """``s [L]``, ``d [L]`` and ``heading [L]`` of the point ``xy [2]`` on every lane
         (``_frenet`` on each)."""
         return jax.vmap(_frenet, (0, 0, None))(self.points, self.arc, xy)
 
-    @jax.jit
+    @functools.partial(jax.jit, inline=True)
     def frenet_on(self, lane: jax.Array, xy: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
         """``s []``, ``d []`` and ``heading []`` of the point ``xy [2]`` on lane ``lane`` alone."""
         return _frenet(self.points[lane], self.arc[lane], xy)
 
-    @jax.jit
+    @functools.partial(jax.jit, inline=True)
     def nearest(self, xy: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
         """``lane []`` int32, ``s``, ``d`` and ``heading`` (``[]`` each): the valid lane whose
         centre line is nearest the point ``xy [2]`` and its Frenet coordinates."""
@@ -105,7 +107,7 @@ class Lanes:
         lane = jnp.argmin(jnp.where(self.valid, jnp.abs(d), jnp.inf)).astype(jnp.int32)
         return lane, s[lane], d[lane], heading[lane]
 
-    @jax.jit
+    @functools.partial(jax.jit, inline=True)
     def pose_at(self, lane: jax.Array, s: jax.Array, d: jax.Array) -> tuple[jax.Array, jax.Array]:
         """``xy [2]`` and ``heading []`` of the point at arc length ``s`` and offset ``d``
         (left positive) on lane ``lane``; before its start and past its end the lane goes

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 from flax import struct
@@ -25,7 +27,7 @@ class Road:
         """``y`` of the centre line of ``lane`` (0 is the rightmost)."""
         return (lane + 0.5) * self.lane_width
 
-    @jax.jit
+    @functools.partial(jax.jit, inline=True)
     def contains(self, pose: jax.Array, half_extent: jax.Array) -> jax.Array:
         """``[]`` bool: the box of half-extents ``half_extent [2]`` at ``pose [3]`` lies
         within the road's half-planes ``0 <= y <= width`` and ``x_min <= x <= x_max``

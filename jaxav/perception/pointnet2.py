@@ -30,7 +30,7 @@ def squared_distances(a: jax.Array, b: jax.Array) -> jax.Array:
 _WORD = 32  # mask bits per packed word
 
 
-@jax.jit
+@functools.partial(jax.jit, inline=True)
 def nth_true(mask: jax.Array, ranks: jax.Array) -> tuple[jax.Array, jax.Array]:
     """For each row of ``mask [S, N]``, the index of its ``ranks [S, k]``-th true entry
     (0-based, in index order) and the number of true entries ``[S]``; indices of ranks
@@ -95,7 +95,7 @@ def farthest_point_sample(
     return indices, jnp.arange(num_samples) < jnp.sum(valid)
 
 
-@functools.partial(jax.jit, static_argnames=("radius", "num_neighbors"))
+@functools.partial(jax.jit, static_argnames=("radius", "num_neighbors"), inline=True)
 def ball_query(
     points: jax.Array, centers: jax.Array, radius: float, num_neighbors: int, valid: jax.Array | None = None
 ) -> tuple[jax.Array, jax.Array]:
@@ -126,7 +126,7 @@ def group(
     return jnp.where((count > 0)[:, None, None], grouped, 0.0)
 
 
-@jax.jit
+@functools.partial(jax.jit, inline=True)
 def three_nn(
     points: jax.Array, known: jax.Array, known_valid: jax.Array | None = None
 ) -> tuple[jax.Array, jax.Array, jax.Array]:
@@ -195,7 +195,7 @@ def _nearest_three(
     return jnp.sqrt(jnp.where(found, dist, 0.0)), jnp.where(found, indices, 0), found
 
 
-@jax.jit
+@functools.partial(jax.jit, inline=True)
 def interpolate(
     points: jax.Array, known: jax.Array, known_features: jax.Array, known_valid: jax.Array | None = None
 ) -> jax.Array:

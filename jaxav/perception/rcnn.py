@@ -151,7 +151,7 @@ def fold_heading(yaw: jax.Array) -> jax.Array:
     return (yaw + 0.5 * jnp.pi) % jnp.pi - 0.5 * jnp.pi
 
 
-@jax.jit
+@functools.partial(jax.jit, inline=True)
 def boxes_to_roi_frame(boxes: jax.Array, rois: jax.Array) -> jax.Array:
     """Boxes ``[..., 7]`` in the canonical frame of ``rois [..., 7]``, heading folded."""
     rot = geometry.rotation_2d(-rois[..., 6])
@@ -202,7 +202,7 @@ def roi_local_to_lidar(local: jax.Array, rois: jax.Array) -> jax.Array:
     return jnp.concatenate([xy, z, local[..., 3:6], geometry.wrap_angle(local[..., 6:7] + rois[..., 6:7])], -1)
 
 
-@functools.partial(jax.jit, static_argnames=("num_samples", "margin"))
+@functools.partial(jax.jit, static_argnames=("num_samples", "margin"), inline=True)
 def pool_points(
     xyz: jax.Array,
     extra: jax.Array,

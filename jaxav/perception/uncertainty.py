@@ -40,7 +40,7 @@ def mean_box(boxes: jax.Array) -> jax.Array:
     return jnp.concatenate([jnp.mean(boxes[..., :6], 0), yaw[..., None]], -1)
 
 
-@jax.jit
+@functools.partial(jax.jit, inline=True)
 def epistemic_variance(boxes: jax.Array) -> jax.Array:
     """Eq. 3-4: the sample variance ``[..., 7]`` (``1/T`` normalisation) of the T box
     predictions ``[T, ..., 7]`` about their mean (Eq. 2).
@@ -74,7 +74,7 @@ def predictive_entropy(probs: jax.Array) -> jax.Array:
     return -jnp.sum(xlogy(p_mean, p_mean), -1)
 
 
-@jax.jit
+@functools.partial(jax.jit, inline=True)
 def mutual_information(probs: jax.Array) -> jax.Array:
     """Eq. 9: ``MI = PE + 1/T sum_t sum_k p_tk log p_tk`` ``[...]``: the predictive
     entropy minus the mean entropy of the single passes; zero when all passes agree and
@@ -128,7 +128,7 @@ class SpatialUncertainty:
     cov: jax.Array  # [..., 2, 2] position covariance incl. extent terms (Eq. 15)
 
 
-@functools.partial(jax.jit, static_argnames="k")
+@functools.partial(jax.jit, static_argnames="k", inline=True)
 def spatial_uncertainty(
     box_mean: jax.Array, box_var: jax.Array, ego_pose: jax.Array | None = None, k: float = 0.0
 ) -> SpatialUncertainty:

@@ -77,7 +77,7 @@ def set_speeds(speed: jax.Array, gap: jax.Array, leader_speed: jax.Array, cfg: t
     return speed / (1.0 - interaction) ** (1.0 / cfg.exponent)
 
 
-@functools.partial(jax.jit, static_argnames="cfg")
+@functools.partial(jax.jit, static_argnames="cfg", inline=True)
 def predict(obstacles: ObstacleBelief, keep: jax.Array, cfg: PlannerConfig) -> Prediction | None:
     """The prediction of ``obstacles`` (``keep [K]`` the kept ones) under
     ``cfg.prediction_model`` (module docstring); ``None`` for constant velocity, which

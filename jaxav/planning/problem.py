@@ -10,6 +10,8 @@ planner returns ``PlanResult.INVALID_INPUT`` when one fails (``passes_checks``),
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -81,7 +83,7 @@ def _psd(cov: jax.Array) -> jax.Array:
     return symmetric & (jnp.linalg.eigvalsh(0.5 * (cov + jnp.swapaxes(cov, -1, -2)))[..., 0] >= -PSD_TOLERANCE)
 
 
-@jax.jit
+@functools.partial(jax.jit, inline=True)
 def problem_checks(problem: Problem) -> list[Check]:
     """Every requirement on an unbatched problem, in the order they are reported (the
     finite values first): jittable, so that the compiled planner (``INVALID_INPUT``)

@@ -54,7 +54,7 @@ def node_cost(tree: tree_lib.Tree, cfg: PlannerConfig) -> jax.Array:
     return tree.time + cfg.k_cc * tree.risk
 
 
-@functools.partial(jax.jit, static_argnames="cfg")
+@functools.partial(jax.jit, static_argnames="cfg", inline=True)
 def sample_targets(key: jax.Array, problem: Problem, keep: jax.Array, cfg: PlannerConfig) -> jax.Array:
     """``[max_iterations, 2]`` samples from the free space of the drivable area (Alg. 1):
     uniform over the area's bounds between the start and the goal, ``sample_behind`` m

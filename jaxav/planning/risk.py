@@ -54,7 +54,7 @@ from jaxav.planning.prediction import Prediction, cv_time
 _MIN_VARIANCE = 1e-12  # m^2, keeps the erf argument finite without any uncertainty
 
 
-@functools.partial(jax.jit, static_argnames="cfg")
+@functools.partial(jax.jit, static_argnames="cfg", inline=True)
 def obstacle_covariance(obstacles: ObstacleBelief, cfg: PlannerConfig) -> jax.Array:
     """``S_j [K, 2, 2]``: the belief's position covariance plus its extent and orientation
     terms rotated into the world frame, ``R_j diag(extent_std_j^2) R_j^T`` (PU-RRT), or
@@ -66,7 +66,7 @@ def obstacle_covariance(obstacles: ObstacleBelief, cfg: PlannerConfig) -> jax.Ar
     return obstacles.position_cov + extent
 
 
-@functools.partial(jax.jit, static_argnames="cfg")
+@functools.partial(jax.jit, static_argnames="cfg", inline=True)
 def kept_obstacles(obstacles: ObstacleBelief, cfg: PlannerConfig) -> jax.Array:
     """``[K]`` bool: valid obstacles that are not filtered as misdetections (Alg. 1): a
     detection whose predictive entropy and mutual information both exceed their
@@ -75,7 +75,7 @@ def kept_obstacles(obstacles: ObstacleBelief, cfg: PlannerConfig) -> jax.Array:
     return obstacles.valid & ~misdetection & (obstacles.existence >= cfg.min_existence)
 
 
-@jax.jit
+@functools.partial(jax.jit, inline=True)
 def pose_checks(
     pose: jax.Array, pose_cov: jax.Array, time: jax.Array, ego_half: jax.Array, obstacles: ObstacleBelief,
     obstacle_cov: jax.Array, keep: jax.Array, accel_var: float = 0.0, horizon: float = jnp.inf,
@@ -118,7 +118,7 @@ def pose_checks(
     return risk, collision
 
 
-@functools.partial(jax.jit, static_argnames="cfg")
+@functools.partial(jax.jit, static_argnames="cfg", inline=True)
 def checks_with_prediction(
     pose: jax.Array, pose_cov: jax.Array, time: jax.Array, ego_half: jax.Array, obstacles: ObstacleBelief,
     obstacle_cov: jax.Array, keep: jax.Array, cfg: PlannerConfig, prediction: Prediction | None = None,

@@ -50,7 +50,7 @@ def tracking_errors(state: jax.Array, target: jax.Array) -> jax.Array:
     return jnp.stack([heading_error, jnp.sqrt(jnp.sum(delta**2))])
 
 
-@functools.partial(jax.jit, static_argnames="cfg")
+@functools.partial(jax.jit, static_argnames="cfg", inline=True)
 def control(state: jax.Array, target: jax.Array, prev_errors: jax.Array, cfg: PlannerConfig) -> tuple[jax.Array, ...]:
     """The steering law: PD on the heading error for the steering angle, PD on the
     distance for a reference speed in ``[min_speed, max_speed]`` that a proportional
@@ -127,7 +127,7 @@ class ExtendCounts:
     stop_checks_used: jax.Array  # those of selected nodes
 
 
-@functools.partial(jax.jit, static_argnames=("cfg", "stop"))
+@functools.partial(jax.jit, static_argnames=("cfg", "stop"), inline=True)
 def node_checks(
     state: jax.Array, cov: jax.Array, time: jax.Array, spent: jax.Array, problem: Problem, obstacle_cov: jax.Array,
     keep: jax.Array, cfg: PlannerConfig, prediction: Prediction | None = None, stop: bool = True,

@@ -83,7 +83,7 @@ MIN_PREVIEW = 5.0  # m, shortest look-ahead of the lane-centre heading
 SUBSTEPS = 4  # integration steps between two checked poses
 
 
-@jax.jit
+@functools.partial(jax.jit, inline=True)
 def stop_lanes(state: jax.Array, lanes: Lanes) -> jax.Array:
     """``[2]`` int32: the lanes (indices into ``lanes``) a stop from ``state [4]`` may
     return to, among the valid lanes running the ego's way (within 90 degrees of its
@@ -278,7 +278,7 @@ def stop_check(
     return (r + area_risk if cfg.boundary_chance else r), jnp.all(ok) & jnp.all(inside)
 
 
-@functools.partial(jax.jit, static_argnames="cfg")
+@functools.partial(jax.jit, static_argnames="cfg", inline=True)
 def stop_checks(
     state: jax.Array, cov: jax.Array, time: jax.Array, ego_half: jax.Array, problem: Problem,
     obstacle_cov: jax.Array, keep: jax.Array, cfg: PlannerConfig, prediction: Prediction | None = None,
@@ -302,7 +302,7 @@ def stop_ok(risk: jax.Array, free: jax.Array, spent: jax.Array, bound: jax.Array
     return free & jax.vmap(lambda r: risk_lib.chance_ok(r, spent, bound, cfg))(risk)
 
 
-@functools.partial(jax.jit, static_argnames=("cfg", "driven_decel"))
+@functools.partial(jax.jit, static_argnames=("cfg", "driven_decel"), inline=True)
 def choose_stop_lane(state: jax.Array, cov: jax.Array, time: jax.Array, problem: Problem,
                      cfg: PlannerConfig, driven_decel: float | None = None) -> jax.Array:
     """``[]`` int32: the lane (an index into ``problem.lanes``) a stop from ``state [4]`` (pose covariance ``cov``,

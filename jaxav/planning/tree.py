@@ -11,6 +11,7 @@ branch) and ``overflow`` is set.
 
 from __future__ import annotations
 
+import functools
 from typing import ClassVar
 
 import jax
@@ -101,7 +102,7 @@ def end_slots(tree: Tree, branch: Branch) -> jax.Array:
     return tree.num_nodes + jnp.cumsum(branch.length) - 1
 
 
-@jax.jit
+@functools.partial(jax.jit, inline=True)
 def insert(tree: Tree, parents: jax.Array, branch: Branch) -> tuple[Tree, jax.Array]:
     """Appends the feasible prefix of each branch, branch ``m`` hanging from node
     ``parents[m]`` (``[M]`` int; it may be a slot filled by an earlier branch of the same

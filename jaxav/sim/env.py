@@ -102,7 +102,7 @@ def _judge(state: EnvState, cfg: EnvConfig) -> EnvState:
     return state.replace(collided=collided, reached=reached, off_road=off_road, done=done, clearance=gap)
 
 
-@functools.partial(jax.jit, static_argnames="cfg")
+@functools.partial(jax.jit, static_argnames="cfg", inline=True)
 def init(scenario: Scenario, key: jax.Array, cfg: EnvConfig) -> EnvState:
     """An episode starting from ``scenario``, its motion noise drawn from ``key``."""
     false = jnp.asarray(False)

@@ -59,7 +59,7 @@ def noise_free(cfg: env.EnvConfig) -> env.EnvConfig:
     return dataclasses.replace(cfg, motion_noise=((0.0,) * 3,) * 3, max_steps=10**9)
 
 
-@functools.partial(jax.jit, static_argnames=("cfg", "escape"))
+@functools.partial(jax.jit, static_argnames=("cfg", "escape"), inline=True)
 def savable(scenario: Scenario, cfg: env.EnvConfig, escape: EscapeConfig = EscapeConfig()) -> jax.Array:
     """``[]`` bool: some escape manoeuvre (module docstring) keeps the ego of ``scenario``
     collision-free for ``escape.horizon`` s. Jittable; vmap over scenarios."""

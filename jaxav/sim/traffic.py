@@ -76,7 +76,7 @@ def in_lane_frame(boxes: jax.Array, lanes: Lanes, lane: jax.Array) -> jax.Array:
     return jnp.concatenate([s[:, None], d[:, None], boxes[:, 2:6], wrap_angle(boxes[:, 6] - heading)[:, None]], -1)
 
 
-@functools.partial(jax.jit, static_argnames="cfg")
+@functools.partial(jax.jit, static_argnames="cfg", inline=True)
 def lane_leaders(lane: jax.Array, boxes: jax.Array, valid: jax.Array, lanes: Lanes, cfg: TrafficConfig
                  ) -> tuple[jax.Array, jax.Array]:
     """Gaps ``[N]`` and indices ``[N]`` into ``boxes [M, 7]`` (``valid [M]``) of the leaders
@@ -132,7 +132,7 @@ def _with_ego(vehicles: Vehicles, ego_box: jax.Array, ego_speed: jax.Array, lane
             jnp.concatenate([vehicles.lane, ego_lane[None]]))
 
 
-@functools.partial(jax.jit, static_argnames="cfg")
+@functools.partial(jax.jit, static_argnames="cfg", inline=True)
 def leaders(vehicles: Vehicles, ego_box: jax.Array, ego_speed: jax.Array, lanes: Lanes, cfg: TrafficConfig,
             stop_gap: jax.Array | None = None):
     """Gap and speed ``[V]`` of each vehicle's leader in its lane, the ego included among
@@ -183,7 +183,7 @@ def _fastest_without_braking(desired: jax.Array, gap: jax.Array, leader_speed: j
     return jnp.where(desired > 0.0, v, 0.0)
 
 
-@functools.partial(jax.jit, static_argnames="cfg")
+@functools.partial(jax.jit, static_argnames="cfg", inline=True)
 def equilibrium_speeds(vehicles: Vehicles, ego_box: jax.Array, ego_desired: jax.Array, lanes: Lanes,
                        cfg: TrafficConfig, stop_gap: jax.Array | None = None) -> tuple[jax.Array, jax.Array]:
     """Starting speeds of the vehicles ``[V]`` and the ego ``[]`` in IDM equilibrium,
@@ -215,7 +215,7 @@ def equilibrium_speeds(vehicles: Vehicles, ego_box: jax.Array, ego_desired: jax.
     return speed[:-1], speed[-1]
 
 
-@functools.partial(jax.jit, static_argnames=("dt", "cfg"))
+@functools.partial(jax.jit, static_argnames=("dt", "cfg"), inline=True)
 def step(vehicles: Vehicles, ego_box: jax.Array, ego_speed: jax.Array, lanes: Lanes, dt: float,
          cfg: TrafficConfig, stop_gap: jax.Array | None = None) -> Vehicles:
     """Advances every vehicle by ``dt`` seconds along its heading.
