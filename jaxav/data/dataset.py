@@ -274,7 +274,6 @@ def _pad_rows(x: np.ndarray, rows: int) -> np.ndarray:
     return np.concatenate([x, np.zeros((rows - len(x),) + x.shape[1:], x.dtype)], 0)
 
 
-_points_in_boxes_jit = jax.jit(geometry.points_in_boxes)
 _overlap_matrix_jit = jax.jit(jax.vmap(jax.vmap(geometry.bev_boxes_overlap, (None, 0)), (0, None)))
 
 
@@ -298,7 +297,7 @@ def points_in_boxes(points: np.ndarray, boxes: np.ndarray) -> np.ndarray:
         return inside
     pts = _pad_rows(np.asarray(points[candidates, :3], np.float32), _bucket(len(candidates), 4096))
     bxs = _pad_rows(np.asarray(boxes, np.float32), _bucket(k))
-    inside[candidates] = np.asarray(_points_in_boxes_jit(pts, bxs))[: len(candidates), :k]
+    inside[candidates] = np.asarray(geometry.points_in_boxes(pts, bxs))[: len(candidates), :k]
     return inside
 
 
